@@ -1,0 +1,130 @@
+"""fw-bench: how fast the emulator (and, when asked, the controllers) run.
+
+`fw-bench [--only sim|controllers] [--json FILE] [--repeats N]`. Each figure is the
+median of N repeats measured in this one run, so ratios between figures are fair even
+on a shared, noisy machine. The sim figure is 160 s of closed-loop flight (autopilot's
+orbit guidance holding the paper's circle) through the in-process face; beside it the
+per-step cost of the float dynamics and of their numpy twin.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from sim_vehicle.dynamics import Dynamics
+from sim_vehicle.dynamics_numpy import NumpyDynamics
+from sim_vehicle.guidance import OrbitGuidance, paper_circle
+from sim_vehicle.params import AirframeParams
+from sim_vehicle.vehicle import SimVehicle
+
+SIM_SECONDS = 160.0
+Section = Callable[[int], dict[str, object]]
+
+
+def _circle_flight_wall_s() -> float:
+    sim = SimVehicle()
+    orbit, omega = paper_circle()
+    guidance = OrbitGuidance(orbit, orbit.radius_m * omega, omega_radps=omega)
+    state = sim.reset()
+    steps = round(SIM_SECONDS / sim.dt)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        state = sim.step(guidance.command(state))
+    return time.perf_counter() - t0
+
+
+def _dynamics_step_us(numpy_twin: bool, steps: int = 2000) -> float:
+    params = AirframeParams()
+    x0 = [0.0, 0.0, -120.0, 24.9, 0.0, 2.05, 0.0, 0.08, 0.0, 0.0, 0.0, 0.0]
+    if numpy_twin:
+        dyn_np = NumpyDynamics(params)
+        x = np.array(x0)
+        u, w, g = np.array([-0.21, 0.0, 0.0, 6.25, 37.1]), np.zeros(3), np.zeros(3)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            x = dyn_np.step(x, 0.01, u, w, g)
+    else:
+        dyn = Dynamics(params)
+        xf = x0
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            xf = dyn.step(xf, 0.01, -0.21, 0.0, 0.0, 6.25, 37.1)
+    return (time.perf_counter() - t0) / steps * 1e6
+
+
+def bench_sim(repeats: int) -> dict[str, object]:
+    walls = [_circle_flight_wall_s() for _ in range(repeats)]
+    wall = statistics.median(walls)
+    float_us = statistics.median(_dynamics_step_us(False) for _ in range(repeats))
+    numpy_us = statistics.median(_dynamics_step_us(True, 400) for _ in range(repeats))
+    return {
+        "sim_s": SIM_SECONDS,
+        "wall_s_median": round(wall, 4),
+        "realtime_factor": round(SIM_SECONDS / wall, 1),
+        "repeats": repeats,
+        "dynamics_step_us_float": round(float_us, 2),
+        "dynamics_step_us_numpy": round(numpy_us, 2),
+        "numpy_over_float": round(numpy_us / float_us, 1),
+    }
+
+
+def _sections() -> dict[str, Section]:
+    sections: dict[str, Section] = {"sim": bench_sim}
+    try:
+        from tools.bench_controllers import bench_controllers
+    except ImportError:
+        return sections
+    sections["controllers"] = bench_controllers
+    return sections
+
+
+def _print_table(results: dict[str, dict[str, object]]) -> None:
+    for name, figures in results.items():
+        print(f"[{name}]")
+        for key, value in figures.items():
+            if isinstance(value, dict):
+                cells = "  ".join(f"{k}={v}" for k, v in value.items())
+                print(f"  {key:<24} {cells}")
+            else:
+                print(f"  {key:<24} {value}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    sections = _sections()
+    parser = argparse.ArgumentParser(prog="fw-bench", description=__doc__.splitlines()[0])
+    parser.add_argument("--only", choices=sorted(sections), help="run one section")
+    parser.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    parser.add_argument("--repeats", type=int, default=5, help="repeats per figure (median)")
+    args = parser.parse_args(argv)
+    if args.repeats < 1:
+        parser.error("--repeats must be >= 1")
+    names = [args.only] if args.only else list(sections)
+    results: dict[str, dict[str, object]] = {}
+    for name in names:
+        if sys.stderr.isatty():
+            sys.stderr.write(f"fw-bench: {name} ...\n")
+        results.update(_as_sections(name, sections[name](args.repeats)))
+    _print_table(results)
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as fh:
+            json.dump(results, fh, indent=2)
+            fh.write("\n")
+    return 0
+
+
+def _as_sections(name: str, figures: dict[str, object]) -> dict[str, dict[str, object]]:
+    """A section may return several top-level keys (controllers adds "ratios")."""
+    if all(isinstance(v, dict) for v in figures.values()) and name != "sim":
+        return figures  # type: ignore[return-value]
+    return {name: figures}
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
