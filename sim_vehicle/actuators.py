@@ -22,6 +22,10 @@ class Actuators:
         self.dt_s = dt_s
         self._a_surf = 1.0 - math.exp(-dt_s / params.surface_tau_s)
         self._a_flap = 1.0 - math.exp(-dt_s / params.flap_tau_s)
+        self._limits = (params.elevator_max_rad, params.aileron_max_rad, params.rudder_max_rad,
+                        params.flap_freq_min_hz, params.flap_freq_max_hz)
+        self._kx, self._kz, self._amp = params.kx, params.kz, params.flap_amplitude
+        self._dphase_per_hz = 2.0 * math.pi * dt_s
         self.elevator = self.aileron = self.rudder = 0.0
         self.flap_freq_hz = 0.0
         self.phase_rad = 0.0
@@ -34,11 +38,11 @@ class Actuators:
     def update(self, elevator_c: float, aileron_c: float, rudder_c: float,
                flap_freq_c: float) -> None:
         """Advance one step towards the (limited) demands."""
-        p, a = self.params, self._a_surf
-        e = max(-p.elevator_max_rad, min(p.elevator_max_rad, elevator_c))
-        ai = max(-p.aileron_max_rad, min(p.aileron_max_rad, aileron_c))
-        r = max(-p.rudder_max_rad, min(p.rudder_max_rad, rudder_c))
-        f = max(p.flap_freq_min_hz, min(p.flap_freq_max_hz, flap_freq_c))
+        a, (e_max, a_max, r_max, f_min, f_max) = self._a_surf, self._limits
+        e = -e_max if elevator_c < -e_max else e_max if elevator_c > e_max else elevator_c
+        ai = -a_max if aileron_c < -a_max else a_max if aileron_c > a_max else aileron_c
+        r = -r_max if rudder_c < -r_max else r_max if rudder_c > r_max else rudder_c
+        f = f_min if flap_freq_c < f_min else f_max if flap_freq_c > f_max else flap_freq_c
         self.elevator += a * (e - self.elevator)
         self.aileron += a * (ai - self.aileron)
         self.rudder += a * (r - self.rudder)
@@ -46,10 +50,10 @@ class Actuators:
 
     def flapping_forces(self) -> tuple[float, float]:
         """Eq (1) flapping forces (N) along body x and z over the coming step."""
-        p, f = self.params, self.flap_freq_hz
-        scale = 1.0
-        if p.flap_amplitude > 0.0:
-            mid_phase = self.phase_rad + math.pi * f * self.dt_s
-            scale += p.flap_amplitude * math.sin(mid_phase)
-        self.phase_rad = (self.phase_rad + 2.0 * math.pi * f * self.dt_s) % (2.0 * math.pi)
-        return p.kx * f * scale, p.kz * f * scale
+        f = self.flap_freq_hz
+        if self._amp == 0.0:
+            return self._kx * f, self._kz * f
+        dphase = self._dphase_per_hz * f
+        scale = 1.0 + self._amp * math.sin(self.phase_rad + 0.5 * dphase)  # mid-step phase
+        self.phase_rad = (self.phase_rad + dphase) % (2.0 * math.pi)
+        return self._kx * f * scale, self._kz * f * scale
