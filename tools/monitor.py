@@ -1,0 +1,344 @@
+"""fw-monitor: watch every vehicle on the Zenoh fabric from any machine, headless.
+
+Subscribes to fwuav/*/state, fwuav/*/tracking, the liveliness tokens fwuav/*/alive/**
+(with history, so tokens declared before the monitor started are seen) and
+mavlink/*/*/HEARTBEAT. Once a second it prints, per vehicle: mode, armed, position,
+altitude, airspeed, course, tracking error now and its RMSE so far, controller compute
+time, message rate, samples received and lost (sequence gaps), age of the last sample.
+A table refreshed in place on a terminal, one line per vehicle otherwise, or JSON
+lines with --json. Alerts (stderr line + "alerts" field): liveliness lost, samples
+stopped for 2 s, vehicle left OFFBOARD.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from typing import Any, TextIO
+
+import zenoh
+
+from mavlink_bridge import keys
+from mavlink_bridge.errors import ConfigError, FwUavError
+from mavlink_bridge.relay import STATE_PAYLOAD_FIELDS, TRACKING_PAYLOAD_FIELDS
+from mavlink_bridge.zenoh_config import (
+    DEFAULT_ENDPOINT,
+    add_zenoh_arguments,
+    open_session,
+    settings_from_args,
+)
+from tools.monitor_view import VehicleView, heartbeat_mode
+
+OUTPUT_PERIOD_S = 1.0
+TICK_S = 0.1
+
+RECORD_COLUMNS = ("rx_wall_s", "sysid", "kind", *dict.fromkeys(
+    STATE_PAYLOAD_FIELDS + TRACKING_PAYLOAD_FIELDS))
+
+
+class Recorder:
+    """CSV of every state and tracking sample; rows buffered, written on flush()."""
+
+    def __init__(self, path: str) -> None:
+        try:
+            self._file = open(path, "w", newline="", encoding="utf-8")  # noqa: SIM115
+        except OSError as exc:
+            raise ConfigError(f"--record: cannot write {path}: {exc.strerror}") from exc
+        self._writer = csv.DictWriter(self._file, RECORD_COLUMNS, extrasaction="ignore")
+        self._writer.writeheader()
+        self._rows: list[dict[str, Any]] = []
+        self._lock = threading.Lock()
+        self.rows_written = 0
+
+    def add(self, sysid: int, kind: str, payload: dict[str, Any]) -> None:
+        row = {"rx_wall_s": f"{time.time():.6f}", "sysid": sysid, "kind": kind, **payload}
+        with self._lock:
+            self._rows.append(row)
+
+    def flush(self) -> None:
+        with self._lock:
+            rows, self._rows = self._rows, []
+        self._writer.writerows(rows)
+        self._file.flush()
+        self.rows_written += len(rows)
+
+    def close(self) -> None:
+        self.flush()
+        self._file.close()
+
+
+def _json_payload(sample: zenoh.Sample) -> dict[str, Any] | None:
+    try:
+        value = json.loads(sample.payload.to_bytes())
+    except (ValueError, UnicodeDecodeError):
+        return None
+    return value if isinstance(value, dict) else None
+
+
+class Monitor:
+    """The subscriptions and the per-vehicle views; callbacks run on Zenoh's threads."""
+
+    def __init__(
+        self, session: zenoh.Session, sysid: int | None = None,
+        recorder: Recorder | None = None, clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self._session = session
+        self._sysid: keys.SysId = keys.ANY if sysid is None else sysid
+        self._recorder = recorder
+        self._clock = clock
+        self._lock = threading.Lock()
+        self.views: dict[int, VehicleView] = {}
+        self.malformed = 0
+        self._subs: list[Any] = []
+
+    def start(self) -> None:
+        s, sid = self._session, self._sysid
+        self._subs = [
+            s.declare_subscriber(keys.state_key(sid), self._on_state),
+            s.declare_subscriber(keys.tracking_key(sid), self._on_tracking),
+            s.declare_subscriber(keys.heartbeat_key(sid), self._on_heartbeat),
+            s.liveliness().declare_subscriber(keys.alive_key(sid), self._on_alive,
+                                              history=True),
+        ]
+
+    def _view(self, key: Any) -> VehicleView | None:
+        sysid = keys.sysid_of(str(key))
+        if sysid is None:
+            return None
+        view = self.views.get(sysid)
+        if view is None:
+            view = self.views[sysid] = VehicleView(sysid)
+        return view
+
+    def _on_sample(self, sample: zenoh.Sample, kind: str) -> None:
+        payload = _json_payload(sample)
+        with self._lock:
+            view = self._view(sample.key_expr)
+            if view is None or payload is None:
+                self.malformed += 1
+                return
+            now = self._clock()
+            view.note_rx(now)
+            if kind == "state":
+                view.on_state(payload, now)
+            else:
+                view.on_tracking(payload, now)
+        if self._recorder is not None:
+            self._recorder.add(view.sysid, kind, payload)
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        self._on_sample(sample, "state")
+
+    def _on_tracking(self, sample: zenoh.Sample) -> None:
+        self._on_sample(sample, "tracking")
+
+    def _on_heartbeat(self, sample: zenoh.Sample) -> None:
+        payload = _json_payload(sample)
+        message = payload.get("message") if payload else None
+        decoded = heartbeat_mode(keys.compid_of(str(sample.key_expr)), message) if isinstance(
+            message, dict) else None
+        with self._lock:
+            # only an autopilot's beat makes a vehicle appear (not a GCS or companion)
+            sysid = keys.sysid_of(str(sample.key_expr))
+            view = self._view(sample.key_expr) if decoded else self.views.get(sysid or -1)
+            if view is None:
+                return
+            view.note_rx(self._clock())
+            if decoded is not None:
+                view.set_mode(decoded[0])
+                view.armed = decoded[1]
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        role = keys.role_of(str(sample.key_expr))
+        with self._lock:
+            view = self._view(sample.key_expr)
+            if view is not None and role is not None:
+                view.on_alive(role, sample.kind == zenoh.SampleKind.PUT)
+
+    def tick(self) -> list[tuple[int, str]]:
+        """Evaluate alerts now; (sysid, text) of each alert newly raised."""
+        now = self._clock()
+        with self._lock:
+            return [(v.sysid, text) for v in self.views.values() for text in v.check(now)]
+
+    def summaries(self, t_s: float) -> list[dict[str, Any]]:
+        now = self._clock()
+        with self._lock:
+            return [self.views[s].summary(now, t_s) for s in sorted(self.views)]
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+        self._subs = []
+
+
+def _fmt(value: Any, spec: str) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, (int, float)):
+        return format(value, spec)
+    return str(value)
+
+
+COLUMNS = (  # (header, summary key, format)
+    ("sysid", "sysid", "d"), ("mode", "mode", ""), ("armed", "armed", ""),
+    ("north_m", "north_m", ".1f"), ("east_m", "east_m", ".1f"),
+    ("alt_m", "altitude_m", ".1f"), ("as_mps", "airspeed_mps", ".1f"),
+    ("crs_deg", "course_deg", ".0f"), ("err_m", "error_m", ".2f"), ("rmse_m", "rmse_m", ".2f"),
+    ("comp_us", "compute_us", ".0f"), ("rate_hz", "rate_hz", ".0f"),
+    ("rx", "received_samples", "d"), ("lost", "lost_samples", "d"), ("age_s", "age_s", ".2f"),
+)
+
+
+def format_line(summary: dict[str, Any]) -> str:
+    """One key=value line per vehicle for logs and pipes."""
+    parts = [f"t={summary['t']:.1f}"]
+    parts += [f"{head}={_fmt(summary[key], spec)}" for head, key, spec in COLUMNS]
+    parts.append("alerts=" + (",".join(summary["alerts"]) or "-"))
+    return " ".join(parts)
+
+
+def format_table(summaries: list[dict[str, Any]], t_s: float) -> str:
+    """The whole screen: ANSI home + clear, then a header and one row per vehicle."""
+    widths = [max(len(h), 8) for h, _, _ in COLUMNS]
+    lines = [f"fw-monitor  t={t_s:.0f} s  vehicles={len(summaries)}",
+             " ".join(h.rjust(w) for (h, _, _), w in zip(COLUMNS, widths, strict=True))
+             + "  alerts"]
+    for s in summaries:
+        cells = [_fmt(s[k], spec).rjust(w) for (_, k, spec), w in zip(COLUMNS, widths,
+                                                                       strict=True)]
+        lines.append(" ".join(cells) + "  " + (",".join(s["alerts"]) or "-"))
+    if not summaries:
+        lines.append(f"waiting for vehicles on {keys.state_key()} ...")
+    return "\x1b[H\x1b[J" + "\n".join(lines) + "\n"
+
+
+def emit(summaries: list[dict[str, Any]], t_s: float, as_json: bool, out: TextIO) -> None:
+    if as_json:
+        for s in summaries:
+            out.write(json.dumps(s) + "\n")
+    elif out.isatty():
+        out.write(format_table(summaries, t_s))
+    else:
+        for s in summaries:
+            out.write(format_line(s) + "\n")
+    out.flush()
+
+
+def query_status(session: zenoh.Session, sysid: int | None, timeout_s: float) -> list[dict]:
+    """Every relay's status dict from fwuav/<sysid|*>/status, sorted by sysid and role."""
+    found: list[dict[str, Any]] = []
+    selector = keys.status_key(keys.ANY if sysid is None else sysid)
+    for reply in session.get(selector, timeout=timeout_s):
+        if reply.ok is None:
+            continue
+        payload = _json_payload(reply.ok)
+        if payload is not None:
+            found.append(payload)
+    return sorted(found, key=lambda d: (d.get("sysid") or 0, str(d.get("role"))))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="fw-monitor", description="Watch vehicles' telemetry on Zenoh (headless)."
+    )
+    parser.add_argument("--sysid", type=int, default=None, help="only this vehicle (1..255)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="exit after S seconds (default: until SIGINT/SIGTERM)")
+    parser.add_argument("--once", action="store_true",
+                        help="query every vehicle's status once, print it and exit")
+    parser.add_argument("--json", action="store_true", help="one JSON object per line")
+    parser.add_argument("--record", metavar="FILE.csv", default=None,
+                        help="write every state and tracking sample to CSV")
+    parser.add_argument("--query-timeout", type=float, default=2.0, metavar="S",
+                        help="how long --once waits for answers (default 2 s)")
+    add_zenoh_arguments(parser, default_connect=(DEFAULT_ENDPOINT,))
+    return parser
+
+
+def _validate(ns: argparse.Namespace) -> None:
+    if ns.sysid is not None and not 1 <= ns.sysid <= 255:
+        raise ConfigError(f"--sysid: {ns.sysid} is not a MAVLink system id (1..255)")
+    if ns.duration is not None and not (math.isfinite(ns.duration) and ns.duration > 0):
+        raise ConfigError(f"--duration: {ns.duration} must be > 0 seconds")
+    if not (math.isfinite(ns.query_timeout) and ns.query_timeout > 0):
+        raise ConfigError(f"--query-timeout: {ns.query_timeout} must be > 0 seconds")
+
+
+def run_once(session: zenoh.Session, ns: argparse.Namespace, out: TextIO) -> int:
+    time.sleep(0.3)  # let the remote queryables' declarations arrive
+    statuses = query_status(session, ns.sysid, ns.query_timeout)
+    for status in statuses:
+        if ns.json:
+            out.write(json.dumps(status) + "\n")
+        else:
+            out.write(" ".join(f"{k}={_fmt(v, '')}" for k, v in status.items()) + "\n")
+    out.flush()
+    if not statuses:
+        print(f"fw-monitor: no vehicle answered on {keys.status_key()}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def run_watch(session: zenoh.Session, ns: argparse.Namespace, out: TextIO,
+              stop: threading.Event) -> int:
+    recorder = Recorder(ns.record) if ns.record else None
+    monitor = Monitor(session, ns.sysid, recorder)
+    monitor.start()
+    start = time.monotonic()
+    next_out = start + OUTPUT_PERIOD_S
+    try:
+        while not stop.is_set():
+            for sysid, text in monitor.tick():
+                print(f"fw-monitor: ALERT sysid {sysid} {text}", file=sys.stderr, flush=True)
+            now = time.monotonic()
+            if now >= next_out:
+                emit(monitor.summaries(now - start), now - start, ns.json, out)
+                if recorder is not None:
+                    recorder.flush()
+                next_out += OUTPUT_PERIOD_S
+            if ns.duration is not None and now - start >= ns.duration:
+                break
+            stop.wait(TICK_S)
+    finally:
+        monitor.close()
+        if recorder is not None:
+            recorder.close()
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ns = build_parser().parse_args(argv)
+    stop = threading.Event()
+    try:
+        _validate(ns)
+        session = open_session(settings_from_args(ns))
+    except FwUavError as exc:
+        print(f"fw-monitor: {exc}", file=sys.stderr)
+        return 2
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    try:
+        if ns.once:
+            return run_once(session, ns, sys.stdout)
+        return run_watch(session, ns, sys.stdout, stop)
+    except FwUavError as exc:
+        print(f"fw-monitor: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:
+        return 0
+    finally:
+        session.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,191 @@
+"""What fw-monitor knows of one vehicle: pure bookkeeping, no I/O and no Zenoh.
+
+Fed with decoded JSON payloads and a monotonic time; gives a summary record and the
+alerts (liveliness lost, samples stale for 2 s, vehicle left OFFBOARD) to print.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+STALE_AFTER_S = 2.0
+RATE_WINDOW_S = 1.0
+ALERT_LIVELINESS = "liveliness_lost"
+ALERT_STALE = "samples_stale"
+ALERT_LEFT_OFFBOARD = "left_offboard"
+OFFBOARD = "OFFBOARD"
+
+# PX4 HEARTBEAT decoding, kept here until the bridge has its PX4 profile module.
+MAV_AUTOPILOT_PX4 = 12
+MAV_AUTOPILOT_INVALID = 8
+MAV_COMP_ID_AUTOPILOT1 = 1
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+PX4_MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO",
+                  6: OFFBOARD, 7: "STABILIZED"}
+PX4_AUTO_SUB_MODES = {2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
+
+
+def px4_mode_name(custom_mode: int) -> str:
+    """PX4 custom_mode -> name: main mode in bits 16-23, sub mode in bits 24-31."""
+    main = (int(custom_mode) >> 16) & 0xFF
+    sub = (int(custom_mode) >> 24) & 0xFF
+    name = PX4_MAIN_MODES.get(main, f"MODE{main}")
+    if main == 4 and sub in PX4_AUTO_SUB_MODES:
+        return f"AUTO.{PX4_AUTO_SUB_MODES[sub]}"
+    return name
+
+
+def _enum_int(value: Any) -> int | None:
+    """mavlink-server writes enums as {"type": NAME}, bit flags as {"bits": N}."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, int):
+        return value
+    if isinstance(value, dict):
+        if isinstance(value.get("bits"), int):
+            return value["bits"]
+        if value.get("type") == "MAV_AUTOPILOT_PX4":
+            return MAV_AUTOPILOT_PX4
+        if value.get("type") == "MAV_AUTOPILOT_INVALID":
+            return MAV_AUTOPILOT_INVALID
+    return None
+
+
+def heartbeat_mode(compid: int | None, message: dict[str, Any]) -> tuple[str, bool] | None:
+    """(mode, armed) from an autopilot's HEARTBEAT, None for other components' beats."""
+    autopilot = _enum_int(message.get("autopilot"))
+    if autopilot == MAV_AUTOPILOT_INVALID or (
+        compid != MAV_COMP_ID_AUTOPILOT1 and autopilot is None
+    ):
+        return None
+    custom = message.get("custom_mode")
+    base = _enum_int(message.get("base_mode"))
+    if not isinstance(custom, int) or base is None:
+        return None
+    if autopilot in (None, MAV_AUTOPILOT_PX4):
+        mode = px4_mode_name(custom)
+    else:
+        mode = f"CUSTOM{custom}"
+    return mode, bool(base & MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+@dataclass
+class SeqCounter:
+    """Received and lost counts of one sequenced stream; a seq that goes back restarts it."""
+
+    received: int = 0
+    lost: int = 0
+    last: int | None = None
+
+    def add(self, seq: Any) -> None:
+        self.received += 1
+        if not isinstance(seq, int) or isinstance(seq, bool):
+            return
+        if self.last is not None and seq > self.last:
+            self.lost += seq - self.last - 1
+        self.last = seq
+
+
+@dataclass
+class VehicleView:
+    """What the monitor knows of one vehicle; mutated under the Monitor's lock."""
+
+    sysid: int
+    mode: str | None = None
+    armed: bool | None = None
+    alive_roles: set[str] = field(default_factory=set)
+    state: dict[str, Any] | None = None
+    tracking: dict[str, Any] | None = None
+    state_seq: SeqCounter = field(default_factory=SeqCounter)
+    tracking_seq: SeqCounter = field(default_factory=SeqCounter)
+    sq_error_sum: float = 0.0
+    error_count: int = 0
+    last_sample_s: float | None = None
+    rx_times: collections.deque[float] = field(default_factory=collections.deque)
+    alerts: dict[str, str] = field(default_factory=dict)
+    pending: list[str] = field(default_factory=list)
+
+    def note_rx(self, now: float) -> None:
+        self.rx_times.append(now)
+
+    def on_state(self, payload: dict[str, Any], now: float) -> None:
+        self.state = payload
+        self.state_seq.add(payload.get("seq"))
+        self.last_sample_s = now
+        self._clear(ALERT_STALE)
+        if isinstance(payload.get("mode"), str):
+            self.set_mode(payload["mode"])
+        if isinstance(payload.get("armed"), bool):
+            self.armed = payload["armed"]
+
+    def on_tracking(self, payload: dict[str, Any], now: float) -> None:
+        self.tracking = payload
+        self.tracking_seq.add(payload.get("seq"))
+        self.last_sample_s = now
+        self._clear(ALERT_STALE)
+        err = payload.get("error_m")
+        if isinstance(err, (int, float)) and math.isfinite(err):
+            self.sq_error_sum += float(err) ** 2
+            self.error_count += 1
+
+    def set_mode(self, mode: str) -> None:
+        """Track the mode; leaving OFFBOARD raises an alert, returning clears it."""
+        if self.mode == OFFBOARD and mode != OFFBOARD:
+            self._raise(ALERT_LEFT_OFFBOARD, f"left OFFBOARD (now {mode})")
+        if mode == OFFBOARD:
+            self._clear(ALERT_LEFT_OFFBOARD)
+        self.mode = mode
+
+    def on_alive(self, role: str, alive: bool) -> None:
+        if alive:
+            self.alive_roles.add(role)
+            self._clear(ALERT_LIVELINESS)
+            return
+        self.alive_roles.discard(role)
+        if not self.alive_roles:
+            self._raise(ALERT_LIVELINESS, f"liveliness lost ({role} token gone)")
+
+    def check(self, now: float) -> list[str]:
+        """Raise time-based alerts; return the messages of alerts raised since last call."""
+        if self.last_sample_s is not None and now - self.last_sample_s > STALE_AFTER_S:
+            age = now - self.last_sample_s
+            self._raise(ALERT_STALE, f"no state/tracking sample for {age:.1f} s")
+        out, self.pending = self.pending, []
+        return out
+
+    def _raise(self, code: str, text: str) -> None:
+        if code not in self.alerts:
+            self.alerts[code] = text
+            self.pending.append(f"{code}: {text}")
+
+    def _clear(self, code: str) -> None:
+        self.alerts.pop(code, None)
+
+    def summary(self, now: float, t_s: float) -> dict[str, Any]:
+        """One JSON-ready record of this vehicle (units in the names; None if unknown)."""
+        while self.rx_times and now - self.rx_times[0] > RATE_WINDOW_S:
+            self.rx_times.popleft()
+        st, tr = self.state or {}, self.tracking or {}
+        rmse = math.sqrt(self.sq_error_sum / self.error_count) if self.error_count else None
+        course = st.get("course_rad")
+        return {
+            "sysid": self.sysid, "t": round(t_s, 3), "mode": self.mode, "armed": self.armed,
+            "alive": sorted(self.alive_roles),
+            "north_m": st.get("north_m"), "east_m": st.get("east_m"),
+            "altitude_m": st.get("altitude_m"), "airspeed_mps": st.get("airspeed_mps"),
+            "course_deg": math.degrees(course) if isinstance(course, (int, float)) else None,
+            "error_m": tr.get("error_m"), "rmse_m": rmse, "xtrack_m": tr.get("xtrack_m"),
+            "controller": tr.get("controller"), "compute_us": tr.get("compute_us"),
+            "latency_us": tr.get("latency_us"),
+            "rate_hz": len(self.rx_times) / RATE_WINDOW_S,
+            "received_samples": self.state_seq.received + self.tracking_seq.received,
+            "lost_samples": self.state_seq.lost + self.tracking_seq.lost,
+            "state_received": self.state_seq.received, "state_lost": self.state_seq.lost,
+            "tracking_received": self.tracking_seq.received,
+            "tracking_lost": self.tracking_seq.lost,
+            "age_s": None if self.last_sample_s is None else round(now - self.last_sample_s, 3),
+            "alerts": sorted(self.alerts),
+        }
