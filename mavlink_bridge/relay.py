@@ -199,7 +199,11 @@ class Relay:
         self._enqueue(key, lambda: msg_dict)
 
     def publish_state(self, state: VehicleState, seq: int) -> None:
-        """Queue one decoded state sample for fwuav/<sysid>/state."""
+        """Queue one decoded state sample for fwuav/<sysid>/state.
+
+        The state is serialised later, on the relay's thread: it must not be mutated
+        after the call (VehicleState is a value by convention).
+        """
         mode, armed = self._status["mode"], self._status["armed"]
         self._enqueue(self._state_key, lambda: state_payload(state, seq, mode, armed))
 
