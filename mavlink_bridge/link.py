@@ -1,0 +1,457 @@
+"""A MAVLink 2 link over one or several connection strings, with heartbeat and counters.
+
+    link = Link.open("udpin:0.0.0.0:14540", source_system=1, source_component=191)
+    msg = link.recv(timeout_s=0.1)          # decoded pymavlink message or None
+    link.send(setpoints.encode_guidance(cmd, target))
+
+Threading: each Link runs one I/O thread (daemon) that reads every socket, parses
+frames with pymavlink, keeps the counters and the peer table, writes the .tlog, and
+sends our HEARTBEAT every `HeartbeatSpec.period_s` (1 s) - the caller pumps nothing.
+Received messages wait in a bounded queue for `recv()`/`drain()` (when it is full the
+oldest is dropped and counted); `subscribe()` gives extra queues that see the same
+messages, so a command waiting for its COMMAND_ACK never steals telemetry from the
+main consumer. `send()` may be called from any thread: one lock orders packing
+(sequence numbers, signing) and writing.
+
+Peers are tracked per (system id, component id) (mavlink_bridge.peers); one is alive
+while its last HEARTBEAT is younger than `heartbeat_timeout_s` (3 s). The .tlog holds
+both directions (mavlink_bridge.tlog), readable by pymavlink's mavlogdump.py.
+The plain-dict form of a message for Zenoh is `message_to_dict` (mavlink_bridge.messages).
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import math
+import os
+import select
+import struct
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from mavlink_bridge import ids
+from mavlink_bridge.errors import ConfigError
+from mavlink_bridge.identity import (
+    COMPANION_HEARTBEAT,
+    DEFAULT_TARGET,
+    HeartbeatSpec,
+    SigningSpec,
+    Target,
+    apply_signing,
+    server_urls,
+)
+from mavlink_bridge.messages import Message, message_source, message_to_dict
+from mavlink_bridge.peers import PeerInfo, PeerTable
+from mavlink_bridge.tlog import SENT_CHANNEL, TlogWriter
+from mavlink_bridge.transport import Transport, open_transport, parse_url
+
+__all__ = [
+    "COMPANION_HEARTBEAT",
+    "DEFAULT_TARGET",
+    "HeartbeatSpec",
+    "Link",
+    "LinkCounters",
+    "PeerInfo",
+    "SigningSpec",
+    "Subscription",
+    "Target",
+    "message_to_dict",
+    "server_urls",
+]
+
+_MAX_PARSERS = 256
+_MAX_WAIT_S = 0.2
+
+
+@dataclass(frozen=True, slots=True)
+class LinkCounters:
+    """Totals since open; `lost` and `gaps` are summed over peers (see Link.peers())."""
+
+    received: int
+    sent: int
+    bad_crc: int
+    bad_signature: int
+    bad_data: int
+    """Other unparseable bytes (noise between frames, impossible lengths)."""
+    lost: int
+    gaps: int
+    dropped: int
+    """Messages dropped because recv() was not called often enough."""
+    send_failures: int
+    """Frames that reached no peer on any endpoint (none connected yet, or an error)."""
+    io_errors: int
+    """Unexpected errors of the I/O thread (the last one is in Link.last_io_error)."""
+
+
+class Subscription:
+    """A private queue of received messages of some types (all types if none given)."""
+
+    def __init__(self, link: Link, types: frozenset[str], maxlen: int) -> None:
+        self._link, self.types = link, types
+        self._queue: collections.deque[Message] = collections.deque(maxlen=maxlen)
+        self._cond = threading.Condition()
+
+    def _offer(self, msg: Message) -> None:
+        if not self.types or msg.get_type() in self.types:
+            with self._cond:
+                self._queue.append(msg)
+                self._cond.notify()
+
+    def get(self, timeout_s: float = 0.0) -> Message | None:
+        """The next message, waiting up to timeout_s; None if none came."""
+        with self._cond:
+            if not self._queue and timeout_s > 0:
+                self._cond.wait_for(lambda: bool(self._queue), timeout_s)
+            return self._queue.popleft() if self._queue else None
+
+    def close(self) -> None:
+        self._link._unsubscribe(self)
+
+    def __enter__(self) -> Subscription:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _check_ids(source_system: int, source_component: int) -> None:
+    for name, value in (("source_system", source_system), ("source_component", source_component)):
+        if not isinstance(value, int) or not 1 <= value <= 255:
+            raise ConfigError(f"{name} {value!r} outside 1..255")
+
+
+class Link:
+    """One MAVLink identity (our system/component id) on one or more endpoints.
+
+    Every frame we send goes to every endpoint; messages from all endpoints arrive in
+    one queue. Use Link.open / Link.open_server, and close() (or `with`) when done.
+    """
+
+    def __init__(
+        self,
+        transports: list[Transport],
+        ident: tuple[int, int],
+        tlog: TlogWriter | None,
+        heartbeat: HeartbeatSpec | None,
+        signing: SigningSpec | None,
+        peers: PeerTable,
+        queue_size: int,
+    ) -> None:
+        self._transports = transports
+        self.source_system, self.source_component = ident
+        self._tlog, self._heartbeat, self._signing = tlog, heartbeat, signing
+        self._peers = peers
+        self._mav = ids.dialect.MAVLink(None, srcSystem=ident[0], srcComponent=ident[1])
+        if signing is not None:
+            apply_signing(signing, self._mav, outgoing=True)
+        self._send_lock = threading.Lock()
+        self._count_lock = threading.Lock()
+        self._queue: collections.deque[Message] = collections.deque(maxlen=queue_size)
+        self._queue_cond = threading.Condition()
+        self._subs: tuple[Subscription, ...] = ()
+        self._parsers: dict[tuple[int, object], object] = {}
+        self._n = collections.Counter[str]()
+        self.last_io_error = ""
+        self._t0 = time.monotonic()
+        self._stop = threading.Event()
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+        self._thread = threading.Thread(target=self._run, name="mavlink-link", daemon=True)
+        self._thread.start()
+
+    # --- opening ---------------------------------------------------------------------
+    @classmethod
+    def open(
+        cls,
+        url: str | Sequence[str],
+        *,
+        source_system: int,
+        source_component: int,
+        tlog_path: str | os.PathLike[str] | None = None,
+        heartbeat: HeartbeatSpec | None = COMPANION_HEARTBEAT,
+        heartbeat_timeout_s: float = 3.0,
+        signing: SigningSpec | None = None,
+        queue_size: int = 4096,
+    ) -> Link:
+        """Open one connection string, or several as one link.
+
+        ConfigError for bad syntax or settings (nothing is opened); LinkError naming
+        the string when a port is in use, a host refuses, or a device is missing.
+        heartbeat=None sends no HEARTBEAT.
+        """
+        urls = [url] if isinstance(url, str) else list(url)
+        if not urls:
+            raise ConfigError("no connection string given")
+        endpoints = [parse_url(u) for u in urls]
+        _check_ids(source_system, source_component)
+        if not (math.isfinite(heartbeat_timeout_s) and heartbeat_timeout_s > 0):
+            raise ConfigError(f"heartbeat_timeout_s {heartbeat_timeout_s} must be > 0")
+        if queue_size < 1:
+            raise ConfigError(f"queue_size {queue_size} must be >= 1")
+        tlog = TlogWriter(tlog_path) if tlog_path is not None else None
+        transports: list[Transport] = []
+        try:
+            for endpoint in endpoints:
+                transports.append(open_transport(endpoint))
+        except BaseException:
+            for t in transports:
+                t.close()
+            if tlog is not None:
+                tlog.close()
+            raise
+        peers = PeerTable(heartbeat_timeout_s)
+        ident = (source_system, source_component)
+        return cls(transports, ident, tlog, heartbeat, signing, peers, queue_size)
+
+    @classmethod
+    def open_server(
+        cls,
+        urls: Sequence[str] | None = None,
+        *,
+        instance: int = 0,
+        source_system: int = 1,
+        source_component: int = ids.MAV_COMP_ID_AUTOPILOT1,
+        heartbeat: HeartbeatSpec | None = None,
+        **kwargs: object,
+    ) -> Link:
+        """An autopilot's link: on `server_urls(instance)` unless urls are given.
+
+        Pass the vehicle's heartbeat (px4.vehicle_heartbeat) or set it later with
+        set_heartbeat(); until then none is sent. Other keywords as for open().
+        """
+        return cls.open(
+            list(urls) if urls is not None else server_urls(instance),
+            source_system=source_system,
+            source_component=source_component,
+            heartbeat=heartbeat,
+            **kwargs,  # type: ignore[arg-type]
+        )
+
+    # --- sending -----------------------------------------------------------------------
+    def send(self, msg: Message) -> None:
+        """Pack a message with our ids and the next sequence number; send everywhere.
+
+        ConfigError if a field does not fit its MAVLink type (nothing is sent).
+        """
+        with self._send_lock:
+            try:
+                frame = msg.pack(self._mav)
+            except (struct.error, TypeError, ValueError, AttributeError) as exc:
+                raise ConfigError(f"cannot pack {type(msg).__name__}: {exc}") from exc
+            self._mav.seq = (self._mav.seq + 1) % 256
+            self._write(frame)
+
+    def forward(self, msg: Message) -> None:
+        """Send a received message's frame unchanged (its ids, sequence, signature)."""
+        with self._send_lock:
+            self._write(bytes(msg.get_msgbuf()))
+
+    def _write(self, frame: bytes) -> None:
+        reached = 0 if self._stop.is_set() else sum(t.write(frame) for t in self._transports)
+        with self._count_lock:
+            self._n["sent"] += 1
+            self._n["send_failures"] += reached == 0
+        if self._tlog is not None:
+            self._tlog.write(frame, SENT_CHANNEL)
+
+    def set_heartbeat(self, spec: HeartbeatSpec | None) -> None:
+        """Change what our HEARTBEAT says from the next beat on (None: stop sending)."""
+        self._heartbeat = spec
+
+    def _send_heartbeat(self, spec: HeartbeatSpec) -> None:
+        fields = (spec.mav_type, spec.autopilot, spec.base_mode, spec.custom_mode)
+        self.send(ids.dialect.MAVLink_heartbeat_message(*fields, spec.system_status, 3))
+
+    def time_boot_ms(self) -> int:
+        """Milliseconds since this link opened (for time_boot_ms fields we send)."""
+        return int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
+
+    # --- receiving ---------------------------------------------------------------------
+    def recv(self, timeout_s: float = 0.0) -> Message | None:
+        """The next received message, waiting up to timeout_s (0: don't wait)."""
+        with self._queue_cond:
+            if not self._queue and timeout_s > 0:
+                self._queue_cond.wait_for(lambda: bool(self._queue), timeout_s)
+            return self._queue.popleft() if self._queue else None
+
+    def drain(self) -> list[Message]:
+        """Every message waiting now, oldest first, without waiting."""
+        with self._queue_cond:
+            out = list(self._queue)
+            self._queue.clear()
+        return out
+
+    def subscribe(self, *types: str, maxlen: int = 1024) -> Subscription:
+        """A private queue of the given message types, from now until its close()."""
+        sub = Subscription(self, frozenset(types), maxlen)
+        with self._count_lock:
+            self._subs = (*self._subs, sub)
+        return sub
+
+    def _unsubscribe(self, sub: Subscription) -> None:
+        with self._count_lock:
+            self._subs = tuple(s for s in self._subs if s is not sub)
+
+    # --- state -------------------------------------------------------------------------
+    def counters(self) -> LinkCounters:
+        lost, gaps = self._peers.totals()
+        with self._count_lock:
+            n = dict(self._n)
+        return LinkCounters(
+            received=n.get("received", 0),
+            sent=n.get("sent", 0),
+            bad_crc=n.get("bad_crc", 0),
+            bad_signature=n.get("bad_signature", 0),
+            bad_data=n.get("bad_data", 0),
+            lost=lost,
+            gaps=gaps,
+            dropped=n.get("dropped", 0),
+            send_failures=n.get("send_failures", 0),
+            io_errors=n.get("io_errors", 0),
+        )
+
+    @property
+    def heartbeat_timeout_s(self) -> float:
+        return self._peers.heartbeat_timeout_s
+
+    def peers(self) -> list[PeerInfo]:
+        """Every (system, component) heard so far, alive or not."""
+        return self._peers.all()
+
+    def peer(self, system_id: int, component_id: int) -> PeerInfo | None:
+        return self._peers.get((system_id, component_id))
+
+    def peer_alive(self, system_id: int, component_id: int) -> bool:
+        """True while that peer's last HEARTBEAT is younger than heartbeat_timeout_s."""
+        info = self._peers.get((system_id, component_id))
+        return info is not None and info.alive
+
+    @property
+    def urls(self) -> tuple[str, ...]:
+        return tuple(t.endpoint.url for t in self._transports)
+
+    def local_address(self, index: int = 0) -> tuple[str, int] | None:
+        """(host, port) the index-th endpoint is bound to (to learn a port-0 bind)."""
+        return self._transports[index].local_address
+
+    def connected(self, index: int = 0) -> bool:
+        """False while the index-th endpoint (tcp client, serial) is down and retried."""
+        return self._transports[index].connected
+
+    # --- the I/O thread ----------------------------------------------------------------
+    def _run(self) -> None:
+        now = time.monotonic()
+        next_beat, next_flush = now, now + 1.0
+        while not self._stop.is_set():
+            try:
+                next_beat = self._cycle(next_beat)
+                now = time.monotonic()
+                for t in self._transports:
+                    t.maintain(now)
+                if self._tlog is not None and now >= next_flush:
+                    self._tlog.flush()
+                    next_flush = now + 1.0
+            except Exception as exc:  # keep the link alive; the error is counted and kept
+                self.last_io_error = f"{type(exc).__name__}: {exc}"
+                with self._count_lock:
+                    self._n["io_errors"] += 1
+                time.sleep(0.01)
+
+    def _cycle(self, next_beat: float) -> float:
+        fd_map = {fd: i for i, t in enumerate(self._transports) for fd in t.fds()}
+        spec = self._heartbeat
+        wait = _MAX_WAIT_S
+        if spec is not None:
+            wait = min(wait, max(0.0, next_beat - time.monotonic()))
+        try:
+            ready, _, _ = select.select([self._wake_r, *fd_map], [], [], wait)
+        except (OSError, ValueError):  # an fd closed under us: rebuild the map
+            ready = []
+        for fd in ready:
+            if fd == self._wake_r:
+                with contextlib.suppress(OSError):
+                    os.read(self._wake_r, 64)
+            elif fd in fd_map:
+                index = fd_map[fd]
+                for key, data in self._transports[index].read(fd):
+                    self._feed(index, key, data)
+        now = time.monotonic()
+        if spec is not None and now >= next_beat:
+            self._send_heartbeat(spec)
+            next_beat = max(next_beat + spec.period_s, now)
+        return next_beat
+
+    def _parser(self, index: int, key: object) -> object:
+        """One pymavlink parser per stream (TCP client, UDP peer address, serial port)."""
+        parser = self._parsers.get((index, key))
+        if parser is None:
+            if len(self._parsers) >= _MAX_PARSERS:
+                self._parsers.pop(next(iter(self._parsers)))
+            parser = ids.dialect.MAVLink(None, self.source_system, self.source_component)
+            parser.robust_parsing = True
+            if self._signing is not None:
+                apply_signing(self._signing, parser, outgoing=False)
+            self._parsers[(index, key)] = parser
+        return parser
+
+    def _feed(self, index: int, key: object, data: bytes) -> None:
+        msgs = self._parser(index, key).parse_buffer(data) or []  # type: ignore[attr-defined]
+        endpoint = self._transports[index].endpoint.url
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                self._count_bad(str(msg.reason))
+                continue
+            system_id, component_id, seq, _ = message_source(msg)
+            self._peers.account((system_id, component_id), seq, endpoint)
+            if msg.get_type() == "HEARTBEAT":
+                self._peers.heartbeat((system_id, component_id), msg.type, msg.autopilot)
+            with self._count_lock:
+                self._n["received"] += 1
+            if self._tlog is not None:
+                self._tlog.write(bytes(msg.get_msgbuf()), min(index, SENT_CHANNEL - 1))
+            with self._queue_cond:
+                full = len(self._queue) == self._queue.maxlen
+                self._queue.append(msg)
+                self._queue_cond.notify()
+            if full:
+                with self._count_lock:
+                    self._n["dropped"] += 1
+            for sub in self._subs:
+                sub._offer(msg)
+
+    def _count_bad(self, reason: str) -> None:
+        if "CRC" in reason:
+            kind = "bad_crc"
+        elif "signature" in reason:
+            kind = "bad_signature"
+        else:
+            kind = "bad_data"
+        with self._count_lock:
+            self._n[kind] += 1
+
+    # --- closing -----------------------------------------------------------------------
+    def close(self) -> None:
+        """Stop the I/O thread, close every endpoint and the tlog. Safe to call twice."""
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        with contextlib.suppress(OSError):
+            os.write(self._wake_w, b"x")
+        self._thread.join(timeout=2.0)
+        with self._send_lock:
+            for t in self._transports:
+                t.close()
+        for fd in (self._wake_r, self._wake_w):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+        if self._tlog is not None:
+            self._tlog.close()
+
+    def __enter__(self) -> Link:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

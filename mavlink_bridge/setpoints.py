@@ -1,0 +1,207 @@
+"""Commands <-> setpoint messages, both ways, with the checks an autopilot applies.
+
+GuidanceCommand -> SET_POSITION_TARGET_LOCAL_NED, frame MAV_FRAME_LOCAL_NED,
+type_mask ids.GUIDANCE_TYPE_MASK = 3555 (bits set = ignored: x 1, y 2, vz 32,
+ax/ay/az 64/128/256, yaw 1024, yaw rate 2048). Used fields:
+    vx = V cos(chi), vy = V sin(chi)    |v| is the airspeed, its direction the course
+    z  = -altitude                        NED down
+AttitudeCommand -> SET_ATTITUDE_TARGET, type_mask ids.ATTITUDE_TYPE_MASK = 7 (body
+rates ignored), q = (w, x, y, z) of the 3-2-1 Euler angles (NED -> body FRD), thrust 0..1.
+
+Encoders refuse a bad command before it leaves; decoders (the emulator's side) refuse
+a bad message. Both raise SetpointRejected, a ConfigError whose `code` names the
+check (non_finite, out_of_range, frame, type_mask, quaternion, message_type) and
+whose text gives the field and value.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from mavlink_bridge import ids
+from mavlink_bridge.errors import ConfigError
+from mavlink_bridge.link import Target
+from mavlink_bridge.messages import Message
+from mavlink_bridge.vocabulary import AttitudeCommand, Command, GuidanceCommand
+
+_FLOAT32_SLACK = 1e-3  # float32 fields round a limit value by up to ~4e-6 relative
+
+
+class SetpointRejected(ConfigError):  # noqa: N818 - the name the API promises
+    """A setpoint that must not be flown; `code` is the check, the text the reason."""
+
+    def __init__(self, code: str, reason: str) -> None:
+        super().__init__(reason)
+        self.code = code
+        self.reason = reason
+
+
+@dataclass(frozen=True, slots=True)
+class SetpointLimits:
+    """The envelope a setpoint must lie in to be sent or accepted."""
+
+    airspeed_min_mps: float = 0.0
+    airspeed_max_mps: float = 60.0
+    altitude_min_m: float = -500.0
+    altitude_max_m: float = 10000.0
+    roll_max_rad: float = math.pi
+    """|roll| limit; an autopilot may pass its own bank limit."""
+    pitch_max_rad: float = math.pi / 2
+    quaternion_norm_tolerance: float = 0.01
+    """Accepted | |q| - 1 | of a received quaternion (it is then normalised)."""
+
+
+DEFAULT_LIMITS = SetpointLimits()
+
+
+def _finite(code_field: str, value: float) -> float:
+    if not math.isfinite(value):
+        raise SetpointRejected("non_finite", f"{code_field} is {value}, not a finite number")
+    return value
+
+
+def _within(name: str, value: float, low: float, high: float, slack: float = 0.0) -> None:
+    if not low - slack <= value <= high + slack:
+        raise SetpointRejected("out_of_range", f"{name} {value:.6g} outside [{low:g}, {high:g}]")
+
+
+def check_guidance(cmd: GuidanceCommand, limits: SetpointLimits = DEFAULT_LIMITS) -> None:
+    """Raise SetpointRejected unless the command is finite and inside the limits."""
+    for name in ("airspeed_mps", "course_rad", "altitude_m"):
+        _finite(name, getattr(cmd, name))
+    _within("airspeed_mps", cmd.airspeed_mps, limits.airspeed_min_mps, limits.airspeed_max_mps)
+    _within("altitude_m", cmd.altitude_m, limits.altitude_min_m, limits.altitude_max_m)
+
+
+def check_attitude(cmd: AttitudeCommand, limits: SetpointLimits = DEFAULT_LIMITS) -> None:
+    """Raise SetpointRejected unless the command is finite and inside the limits."""
+    for name in ("roll_rad", "pitch_rad", "yaw_rad", "thrust"):
+        _finite(name, getattr(cmd, name))
+    _within("roll_rad", cmd.roll_rad, -limits.roll_max_rad, limits.roll_max_rad)
+    _within("pitch_rad", cmd.pitch_rad, -limits.pitch_max_rad, limits.pitch_max_rad)
+    _within("thrust", cmd.thrust, 0.0, 1.0)
+
+
+def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """(w, x, y, z) of the 3-2-1 (yaw, pitch, roll) rotation NED -> body."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
+def quaternion_to_euler(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) of a unit quaternion; yaw and roll in (-pi, pi]."""
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def encode_guidance(
+    cmd: GuidanceCommand,
+    target: Target,
+    *,
+    time_boot_ms: int = 0,
+    limits: SetpointLimits = DEFAULT_LIMITS,
+) -> Message:
+    """SET_POSITION_TARGET_LOCAL_NED for a guidance command (see the module docstring)."""
+    check_guidance(cmd, limits)
+    vx = cmd.airspeed_mps * math.cos(cmd.course_rad)
+    vy = cmd.airspeed_mps * math.sin(cmd.course_rad)
+    return ids.dialect.MAVLink_set_position_target_local_ned_message(
+        time_boot_ms, target.system_id, target.component_id, ids.MAV_FRAME_LOCAL_NED,
+        ids.GUIDANCE_TYPE_MASK, 0.0, 0.0, -cmd.altitude_m, vx, vy, 0.0,
+        0.0, 0.0, 0.0, 0.0, 0.0,
+    )  # fmt: skip
+
+
+def decode_guidance(msg: Message, limits: SetpointLimits = DEFAULT_LIMITS) -> GuidanceCommand:
+    """The guidance command of a SET_POSITION_TARGET_LOCAL_NED, or SetpointRejected."""
+    if msg.coordinate_frame != ids.MAV_FRAME_LOCAL_NED:
+        raise SetpointRejected(
+            "frame",
+            f"coordinate_frame {msg.coordinate_frame} unsupported; "
+            f"only MAV_FRAME_LOCAL_NED ({ids.MAV_FRAME_LOCAL_NED})",
+        )
+    if (msg.type_mask | ids.PT_FORCE_SET) != (ids.GUIDANCE_TYPE_MASK | ids.PT_FORCE_SET):
+        raise SetpointRejected(
+            "type_mask",
+            f"type_mask {msg.type_mask} unsupported; only {ids.GUIDANCE_TYPE_MASK} "
+            "(velocity north/east + z used, all else ignored)",
+        )
+    vx, vy, z = _finite("vx", msg.vx), _finite("vy", msg.vy), _finite("z", msg.z)
+    cmd = GuidanceCommand(
+        airspeed_mps=math.hypot(vx, vy), course_rad=math.atan2(vy, vx), altitude_m=-z
+    )
+    _within(
+        "airspeed_mps", cmd.airspeed_mps, limits.airspeed_min_mps, limits.airspeed_max_mps,
+        _FLOAT32_SLACK,
+    )  # fmt: skip
+    _within(
+        "altitude_m", cmd.altitude_m, limits.altitude_min_m, limits.altitude_max_m, _FLOAT32_SLACK
+    )
+    return cmd
+
+
+def encode_attitude(
+    cmd: AttitudeCommand,
+    target: Target,
+    *,
+    time_boot_ms: int = 0,
+    limits: SetpointLimits = DEFAULT_LIMITS,
+) -> Message:
+    """SET_ATTITUDE_TARGET for an attitude command (see the module docstring)."""
+    check_attitude(cmd, limits)
+    q = list(euler_to_quaternion(cmd.roll_rad, cmd.pitch_rad, cmd.yaw_rad))
+    return ids.dialect.MAVLink_set_attitude_target_message(
+        time_boot_ms, target.system_id, target.component_id, ids.ATTITUDE_TYPE_MASK, q,
+        0.0, 0.0, 0.0, cmd.thrust,
+    )  # fmt: skip
+
+
+def decode_attitude(msg: Message, limits: SetpointLimits = DEFAULT_LIMITS) -> AttitudeCommand:
+    """The attitude command of a SET_ATTITUDE_TARGET, or SetpointRejected."""
+    if msg.type_mask != ids.ATTITUDE_TYPE_MASK:
+        raise SetpointRejected(
+            "type_mask",
+            f"type_mask {msg.type_mask} unsupported; only {ids.ATTITUDE_TYPE_MASK} "
+            "(attitude + thrust used, body rates ignored)",
+        )
+    q = [_finite(f"q[{i}]", v) for i, v in enumerate(msg.q)]
+    thrust = _finite("thrust", msg.thrust)
+    norm = math.sqrt(sum(v * v for v in q))
+    if abs(norm - 1.0) > limits.quaternion_norm_tolerance:
+        raise SetpointRejected("quaternion", f"quaternion norm {norm:.6g} is not 1")
+    roll, pitch, yaw = quaternion_to_euler(*(v / norm for v in q))
+    _within("thrust", thrust, 0.0, 1.0)
+    _within("roll_rad", roll, -limits.roll_max_rad, limits.roll_max_rad, 1e-6)
+    _within("pitch_rad", pitch, -limits.pitch_max_rad, limits.pitch_max_rad, 1e-6)
+    return AttitudeCommand(roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw, thrust=thrust)
+
+
+def decode_setpoint(msg: Message, limits: SetpointLimits = DEFAULT_LIMITS) -> Command:
+    """Either decoder, chosen by the message type; other types are refused."""
+    kind = msg.get_type()
+    if kind == "SET_POSITION_TARGET_LOCAL_NED":
+        return decode_guidance(msg, limits)
+    if kind == "SET_ATTITUDE_TARGET":
+        return decode_attitude(msg, limits)
+    raise SetpointRejected("message_type", f"{kind} is not a supported setpoint message")
+
+
+def encode_setpoint(
+    cmd: Command, target: Target, *, time_boot_ms: int = 0, limits: SetpointLimits = DEFAULT_LIMITS
+) -> Message:
+    """Either encoder, chosen by the command type."""
+    if isinstance(cmd, GuidanceCommand):
+        return encode_guidance(cmd, target, time_boot_ms=time_boot_ms, limits=limits)
+    if isinstance(cmd, AttitudeCommand):
+        return encode_attitude(cmd, target, time_boot_ms=time_boot_ms, limits=limits)
+    raise SetpointRejected("message_type", f"{type(cmd).__name__} is not a command")

@@ -1,0 +1,502 @@
+"""Connection strings and the byte transports behind them (no MAVLink framing here).
+
+Accepted strings (pymavlink / MAVProxy spellings, plus MAVSDK's URL spellings):
+
+    udpin:HOST:PORT      listen; reply to every address heard from  (udp:, udp://, udpin://)
+    udpout:HOST:PORT     send to HOST:PORT; replies arrive on the same socket (udpout://)
+    tcp:HOST:PORT        connect; reconnect every second after the peer closes (tcp://,
+                         tcpout://)
+    tcpin:HOST:PORT      listen; serve any number of clients at once (tcpin://)
+    DEVICE,BAUD          serial port (also DEVICE:BAUD, serial:DEVICE:BAUD,
+                         serial://DEVICE:BAUD; DEVICE alone means 115200 baud)
+
+An empty HOST means 0.0.0.0 for the listening kinds. Port 0 for udpin/tcpin binds a
+free port (see `Transport.local_address`). Framing, CRC and signing stay pymavlink's:
+these classes move bytes only. They are written here rather than taken from
+pymavlink's mavutil because mavutil's tcpin serves one client and never accepts again
+after it leaves, its tcp client prints to stdout and spins on EOF, it parses
+DEVICE:BAUD as UDP, and its serial port needs pyserial; the serial port below needs
+only the standard library (POSIX termios).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import os
+import re
+import select
+import socket
+import time
+from dataclasses import dataclass
+
+from mavlink_bridge.errors import ConfigError, LinkError
+
+SCHEMES = ("udpin", "udpout", "tcp", "tcpin", "serial")
+_ALIASES = {"udp": "udpin", "tcpout": "tcp"}
+_USAGE = "expected udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT or DEVICE,BAUD"
+DEFAULT_BAUD = 115200
+RECONNECT_INTERVAL_S = 1.0
+SEND_TIMEOUT_S = 0.5
+_MAX_UDP_CLIENTS = 64
+_READ_CHUNK = 65536
+_UDP_RCVBUF = 1 << 20
+
+
+@dataclass(frozen=True, slots=True)
+class Endpoint:
+    """A validated connection string. `url` gives it back in canonical form."""
+
+    scheme: str
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baud: int = 0
+
+    @property
+    def url(self) -> str:
+        if self.scheme == "serial":
+            return f"{self.device},{self.baud}"
+        return f"{self.scheme}:{self.host}:{self.port}"
+
+
+def parse_url(url: str) -> Endpoint:
+    """Check a connection string's syntax, without opening anything (ConfigError)."""
+    if not isinstance(url, str) or not url.strip():
+        raise ConfigError(f"empty connection string {url!r}; {_USAGE}")
+    text = url.strip()
+    m = re.match(r"^([a-z]+):(?://)?(.*)$", text)
+    if m is None:
+        return _parse_serial(text, url)
+    scheme, rest = _ALIASES.get(m.group(1), m.group(1)), m.group(2)
+    if scheme == "serial":
+        return _parse_serial(rest, url)
+    if scheme not in SCHEMES:
+        raise ConfigError(f"unknown scheme {m.group(1)!r} in connection string {url!r}; {_USAGE}")
+    host, sep, port_text = rest.rpartition(":")
+    if not sep:
+        raise ConfigError(f"connection string {url!r} needs HOST:PORT; {_USAGE}")
+    listening = scheme in ("udpin", "tcpin")
+    if not host:
+        if not listening:
+            raise ConfigError(f"connection string {url!r} needs a host")
+        host = "0.0.0.0"
+    if not re.fullmatch(r"[0-9]{1,5}", port_text):
+        raise ConfigError(f"port {port_text!r} of connection string {url!r} is not a number")
+    port = int(port_text)
+    if port > 65535 or (port == 0 and not listening):
+        raise ConfigError(f"port {port} of connection string {url!r} is out of range 1..65535")
+    return Endpoint(scheme, host=host, port=port)
+
+
+def _parse_serial(spec: str, url: str) -> Endpoint:
+    device, baud_text = spec, ""
+    for sep in (",", ":"):
+        head, found, tail = spec.rpartition(sep)
+        if found:
+            device, baud_text = head, tail
+            break
+    if not device:
+        raise ConfigError(f"serial connection string {url!r} needs a device; {_USAGE}")
+    baud = DEFAULT_BAUD
+    if baud_text:
+        if not baud_text.isdigit() or int(baud_text) <= 0:
+            raise ConfigError(
+                f"baud rate {baud_text!r} of connection string {url!r} is not a number"
+            )
+        baud = int(baud_text)
+    try:
+        import termios
+    except ImportError:  # pragma: no cover - non-POSIX
+        return Endpoint("serial", device=device, baud=baud)
+    if not hasattr(termios, f"B{baud}"):
+        raise ConfigError(f"baud rate {baud} of connection string {url!r} is not supported here")
+    return Endpoint("serial", device=device, baud=baud)
+
+
+def _resolve(endpoint: Endpoint) -> tuple[str, int]:
+    try:
+        return socket.gethostbyname(endpoint.host), endpoint.port
+    except OSError as exc:
+        raise LinkError(f"cannot resolve host {endpoint.host!r} of {endpoint.url}: {exc}") from exc
+
+
+class Transport:
+    """Moves bytes for one connection string; all methods are non-blocking.
+
+    `read(fd)` is called by the link's I/O thread only; `write` by any thread under
+    the link's send lock. Each readable chunk comes with a source key, so the link can
+    keep one MAVLink parser per stream (a TCP client, a UDP peer address).
+    """
+
+    def __init__(self, endpoint: Endpoint) -> None:
+        self.endpoint = endpoint
+
+    def fds(self) -> list[int]:
+        return []
+
+    def read(self, fd: int) -> list[tuple[object, bytes]]:
+        return []
+
+    def write(self, buf: bytes) -> int:
+        """Send to every current peer; returns how many peers got it."""
+        return 0
+
+    def maintain(self, now_s: float) -> None:
+        """Periodic upkeep (reconnecting); called by the I/O thread."""
+
+    def close(self) -> None:
+        """Release the socket or device."""
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        return None
+
+    @property
+    def connected(self) -> bool:
+        """False while a tcp client or serial port is down and being reopened."""
+        return True
+
+
+class UdpTransport(Transport):
+    """udpin (bind, answer every sender) or udpout (send to one address, hear replies)."""
+
+    def __init__(self, endpoint: Endpoint) -> None:
+        super().__init__(endpoint)
+        address = _resolve(endpoint)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        with contextlib.suppress(OSError):  # room for bursts (a sped-up emulator); capped by
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _UDP_RCVBUF)  # rmem_max
+        self.clients: dict[tuple[str, int], float] = {}
+        self.destination: tuple[str, int] | None = None
+        try:
+            if endpoint.scheme == "udpin":
+                self.sock.bind(address)
+            else:
+                self.sock.bind(("0.0.0.0", 0))
+                self.destination = address
+        except OSError as exc:
+            self.sock.close()
+            raise LinkError(f"cannot open {endpoint.url}: {exc.strerror or exc}") from exc
+
+    def fds(self) -> list[int]:
+        return [self.sock.fileno()]
+
+    def read(self, fd: int) -> list[tuple[object, bytes]]:
+        chunks: list[tuple[object, bytes]] = []
+        for _ in range(256):
+            try:
+                data, addr = self.sock.recvfrom(_READ_CHUNK)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as exc:
+                if exc.errno in (errno.ECONNREFUSED, errno.EAGAIN):
+                    break
+                raise
+            if self.destination is None:
+                self._remember(addr)
+            chunks.append((addr, data))
+        return chunks
+
+    def _remember(self, addr: tuple[str, int]) -> None:
+        self.clients[addr] = time.monotonic()
+        if len(self.clients) > _MAX_UDP_CLIENTS:
+            oldest = min(self.clients, key=self.clients.__getitem__)
+            del self.clients[oldest]
+
+    def write(self, buf: bytes) -> int:
+        targets = [self.destination] if self.destination else list(self.clients)
+        sent = 0
+        for addr in targets:
+            try:
+                self.sock.sendto(buf, addr)
+                sent += 1
+            except OSError:
+                continue
+        return sent
+
+    def close(self) -> None:
+        self.sock.close()
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        with contextlib.suppress(OSError):
+            return self.sock.getsockname()
+        return None
+
+
+def _send_all(sock: socket.socket, buf: bytes) -> bool:
+    """Write a whole frame to a non-blocking stream, waiting up to SEND_TIMEOUT_S."""
+    view, deadline = memoryview(buf), time.monotonic() + SEND_TIMEOUT_S
+    while view:
+        try:
+            n = sock.send(view)
+            view = view[n:]
+        except (BlockingIOError, InterruptedError):
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return False
+            select.select([], [sock], [], left)
+        except OSError:
+            return False
+    return True
+
+
+def _recv_stream(sock: socket.socket) -> bytes | None:
+    """Bytes waiting on a stream socket; b'' if none yet, None when the peer has gone."""
+    try:
+        data = sock.recv(_READ_CHUNK)
+    except (BlockingIOError, InterruptedError):
+        return b""
+    except OSError:
+        return None
+    return data or None
+
+
+class TcpClientTransport(Transport):
+    """tcp:HOST:PORT - connects at open (LinkError if refused), reconnects after EOF."""
+
+    def __init__(self, endpoint: Endpoint, connect_timeout_s: float = 2.0) -> None:
+        super().__init__(endpoint)
+        self.address = _resolve(endpoint)
+        self.connect_timeout_s = connect_timeout_s
+        self.sock: socket.socket | None = None
+        self.broken = False
+        self.next_attempt_s = 0.0
+        try:
+            self._connect(connect_timeout_s)
+        except OSError as exc:
+            raise LinkError(f"cannot connect {endpoint.url}: {exc.strerror or exc}") from exc
+
+    def _connect(self, timeout_s: float) -> None:
+        sock = socket.create_connection(self.address, timeout=timeout_s)
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        sock.setblocking(False)
+        self.sock, self.broken = sock, False
+
+    def _drop(self) -> None:
+        if self.sock is not None:
+            self.sock.close()
+        self.sock = None
+        self.next_attempt_s = time.monotonic() + RECONNECT_INTERVAL_S
+
+    def fds(self) -> list[int]:
+        return [self.sock.fileno()] if self.sock is not None else []
+
+    def read(self, fd: int) -> list[tuple[object, bytes]]:
+        if self.sock is None:
+            return []
+        data = _recv_stream(self.sock)
+        if data is None:
+            self._drop()
+            return []
+        return [(self.sock.fileno(), data)] if data else []
+
+    def write(self, buf: bytes) -> int:
+        sock = self.sock
+        if sock is None or self.broken:
+            return 0
+        if _send_all(sock, buf):
+            return 1
+        self.broken = True  # closed by the I/O thread in maintain()
+        return 0
+
+    def maintain(self, now_s: float) -> None:
+        if self.broken and self.sock is not None:
+            self._drop()
+        if self.sock is None and now_s >= self.next_attempt_s:
+            try:
+                self._connect(min(self.connect_timeout_s, 0.2))
+            except OSError:
+                self.next_attempt_s = now_s + RECONNECT_INTERVAL_S
+
+    def close(self) -> None:
+        if self.sock is not None:
+            self.sock.close()
+            self.sock = None
+
+    @property
+    def connected(self) -> bool:
+        return self.sock is not None
+
+
+class TcpServerTransport(Transport):
+    """tcpin:HOST:PORT - listens; every accepted client gets every frame we send."""
+
+    def __init__(self, endpoint: Endpoint) -> None:
+        super().__init__(endpoint)
+        address = _resolve(endpoint)
+        self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            self.listener.bind(address)
+            self.listener.listen(8)
+        except OSError as exc:
+            self.listener.close()
+            raise LinkError(f"cannot open {endpoint.url}: {exc.strerror or exc}") from exc
+        self.listener.setblocking(False)
+        # Replaced, never mutated, and only by the I/O thread: writers iterate a snapshot.
+        self.clients: dict[int, socket.socket] = {}
+        self.dead: set[int] = set()
+
+    def fds(self) -> list[int]:
+        return [self.listener.fileno(), *self.clients]
+
+    def read(self, fd: int) -> list[tuple[object, bytes]]:
+        if fd == self.listener.fileno():
+            self._accept()
+            return []
+        sock = self.clients.get(fd)
+        if sock is None:
+            return []
+        data = _recv_stream(sock)
+        if data is None:
+            self._remove(fd)
+            return []
+        return [(fd, data)] if data else []
+
+    def _accept(self) -> None:
+        try:
+            sock, _ = self.listener.accept()
+        except OSError:
+            return
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        sock.setblocking(False)
+        self.clients = {**self.clients, sock.fileno(): sock}
+
+    def _remove(self, fd: int) -> None:
+        sock = self.clients.get(fd)
+        self.clients = {k: v for k, v in self.clients.items() if k != fd}
+        if sock is not None:
+            sock.close()
+
+    def write(self, buf: bytes) -> int:
+        sent = 0
+        for fd, sock in self.clients.items():
+            if fd in self.dead:
+                continue
+            if _send_all(sock, buf):
+                sent += 1
+            else:
+                self.dead.add(fd)  # closed by the I/O thread in maintain()
+        return sent
+
+    def maintain(self, now_s: float) -> None:
+        for fd in list(self.dead):
+            self._remove(fd)
+            self.dead.discard(fd)
+
+    def close(self) -> None:
+        for sock in self.clients.values():
+            sock.close()
+        self.clients = {}
+        self.listener.close()
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        with contextlib.suppress(OSError):
+            return self.listener.getsockname()
+        return None
+
+
+class SerialTransport(Transport):
+    """A serial device in raw 8N1 mode at the given baud (POSIX termios, no pyserial)."""
+
+    def __init__(self, endpoint: Endpoint) -> None:
+        super().__init__(endpoint)
+        self.fd: int | None = None
+        self.broken = False
+        self.next_attempt_s = 0.0
+        try:
+            self._open()
+        except OSError as exc:
+            raise LinkError(f"cannot open serial {endpoint.url}: {exc.strerror or exc}") from exc
+
+    def _open(self) -> None:
+        import termios
+        import tty
+
+        fd = os.open(self.endpoint.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        try:
+            tty.setraw(fd)
+            attrs = termios.tcgetattr(fd)
+            speed = getattr(termios, f"B{self.endpoint.baud}")
+            attrs[2] = (attrs[2] | termios.CLOCAL | termios.CREAD) & ~termios.CRTSCTS
+            attrs[4] = attrs[5] = speed
+            termios.tcsetattr(fd, termios.TCSANOW, attrs)
+        except (OSError, termios.error) as exc:
+            os.close(fd)
+            raise OSError(errno.ENOTTY, f"not a serial port ({exc})") from exc
+        self.fd, self.broken = fd, False
+
+    def _drop(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)
+        self.fd = None
+        self.next_attempt_s = time.monotonic() + RECONNECT_INTERVAL_S
+
+    def fds(self) -> list[int]:
+        return [self.fd] if self.fd is not None else []
+
+    def read(self, fd: int) -> list[tuple[object, bytes]]:
+        if self.fd is None:
+            return []
+        try:
+            data = os.read(self.fd, _READ_CHUNK)
+        except (BlockingIOError, InterruptedError):
+            return []
+        except OSError:
+            self._drop()
+            return []
+        if not data:
+            self._drop()
+            return []
+        return [(self.fd, data)]
+
+    def write(self, buf: bytes) -> int:
+        fd = self.fd
+        if fd is None or self.broken:
+            return 0
+        view, deadline = memoryview(buf), time.monotonic() + SEND_TIMEOUT_S
+        while view:
+            try:
+                view = view[os.write(fd, view) :]
+            except (BlockingIOError, InterruptedError):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return 0
+                select.select([], [fd], [], left)
+            except OSError:
+                self.broken = True  # closed by the I/O thread in maintain()
+                return 0
+        return 1
+
+    def maintain(self, now_s: float) -> None:
+        if self.broken and self.fd is not None:
+            self._drop()
+        if self.fd is None and now_s >= self.next_attempt_s:
+            try:
+                self._open()
+            except OSError:
+                self.next_attempt_s = now_s + RECONNECT_INTERVAL_S
+
+    def close(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)
+            self.fd = None
+
+    @property
+    def connected(self) -> bool:
+        return self.fd is not None
+
+
+def open_transport(endpoint: Endpoint) -> Transport:
+    """Open the socket or device of a parsed connection string (LinkError on failure)."""
+    if endpoint.scheme in ("udpin", "udpout"):
+        return UdpTransport(endpoint)
+    if endpoint.scheme == "tcp":
+        return TcpClientTransport(endpoint)
+    if endpoint.scheme == "tcpin":
+        return TcpServerTransport(endpoint)
+    return SerialTransport(endpoint)
