@@ -1,0 +1,55 @@
+"""fw-reproduce as a real subprocess: table, JSON shape, plots, bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+KEYS = {"rmse_m", "rmse_settled_m", "xtrack_rmse_m", "max_err_m", "compute_us_median",
+        "compute_us_p99", "wall_s", "sim_s", "steps", "diverged"}
+
+
+def _reproduce(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "tools.reproduce", *args],
+                          capture_output=True, text=True, timeout=600, check=False)
+
+
+def test_json_shape_and_table(tmp_path) -> None:
+    out = tmp_path / "r.json"
+    r = _reproduce("--scenario", "circle", "--controllers", "pid,mfpc-l1", "--duration", "30",
+                   "--json", str(out), "--plot", str(tmp_path / "plots"))
+    assert r.returncode == 0, r.stderr
+    data = json.loads(out.read_text())["scenarios"]["circle"]
+    assert set(data) == {"pid", "mfpc-l1"}
+    for row in data.values():
+        assert set(row) == KEYS
+        assert row["steps"] == 3000 and row["sim_s"] == pytest.approx(30.0, abs=0.02)
+        assert not row["diverged"] and row["rmse_m"] < 5.0
+    assert "mfpc-l1" in r.stdout and "paper" in r.stdout
+    assert (tmp_path / "plots" / "circle_track.png").stat().st_size > 10_000
+
+
+def test_trajectory_file_is_named_by_its_stem(tmp_path) -> None:
+    f = tmp_path / "square.toml"
+    f.write_text('kind = "waypoints"\nspeed = 25.0\naltitude = 120.0\nturn_radius = 150.0\n'
+                 'loop = true\npoints = [[0, 0], [600, 0], [600, 600], [0, 600]]\n')
+    out = tmp_path / "r.json"
+    r = _reproduce("--trajectory", str(f), "--controllers", "mfpc-l1", "--duration", "20",
+                   "--json", str(out))
+    assert r.returncode == 0, r.stderr
+    assert list(json.loads(out.read_text())["scenarios"]) == ["square"]
+
+
+@pytest.mark.parametrize(("args", "needle"), [
+    (["--controllers", "pid,lqr"], "lqr"),
+    (["--wind", "steady:x"], "steady:x"),
+    (["--duration", "0"], "--duration"),
+    (["--trajectory", "/nonexistent.toml"], "nonexistent"),
+])
+def test_bad_input_exits_2(args: list[str], needle: str) -> None:
+    r = _reproduce(*args)
+    assert r.returncode == 2
+    assert needle in r.stderr and len(r.stderr.strip().splitlines()) == 1

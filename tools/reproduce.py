@@ -1,0 +1,175 @@
+"""fw-reproduce: the paper's three experiments, every controller, one command.
+
+    fw-reproduce [--scenario circle|s-curve|crosswind|all]
+                 [--controllers pid,mfac,mfpc-pd,mfpc-l1,mpc] [--trajectory FILE.toml]
+                 [--wind SPEC] [--duration S] [--gains FILE] [--json FILE] [--plot DIR]
+
+Each run flies one controller in-process against the emulator (0.01 s step, 160 s,
+Table II start) through the same flight loop the MAVLink companion uses. Scenarios:
+circle (eq 26, no wind), s-curve (two opposite 450 m arcs, no wind), crosswind (the
+circle in eq 27's wind). A run with --trajectory is named by the file's stem.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import pathlib
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from companion.controllers.base import controller_names, make_controller
+from companion.controllers.gains import Gains, load_gains
+from companion.flight_loop import FlightLoop, FlightResult, TrackingSample, fly_in_process
+from companion.trajectories import Trajectory, load_trajectory
+from mavlink_bridge.errors import FwUavError
+from sim_vehicle.vehicle import SimVehicle
+from sim_vehicle.wind import parse_wind
+
+PAPER_RMSE_M: dict[str, dict[str, float]] = {
+    "circle": {"pid": 13.0635, "mfac": 2.2665, "mfpc-pd": 0.5843, "mfpc-l1": 0.0855},
+    "crosswind": {"mfpc-pd": 3.7982, "mfpc-l1": 0.6428},
+    # Table IV was lost in extraction; the text gives MFPC-L1's rise over the circle
+    "s-curve": {"mfpc-l1": 0.0855 + 0.0916},
+}
+DEFAULT_CONTROLLERS = ("pid", "mfac", "mfpc-pd", "mfpc-l1", "mpc")
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    name: str
+    trajectory: str
+    wind: str
+
+
+SCENARIOS = {
+    "circle": Scenario("circle", "circle", "none"),
+    "s-curve": Scenario("s-curve", "s-curve", "none"),
+    "crosswind": Scenario("crosswind", "circle", "crosswind"),
+}
+
+
+@dataclass
+class Run:
+    """One controller on one scenario: its result and (for plots) its samples."""
+
+    scenario: str
+    controller: str
+    result: FlightResult
+    samples: list[TrackingSample]
+
+
+def fly(controller: str, trajectory: Trajectory, wind: str, duration_s: float,
+        gains: Gains | None = None, *, keep_samples: bool = False, seed: int = 0) -> Run:
+    """One in-process flight from Table II (the trajectory starts there at t = 0)."""
+    vehicle = SimVehicle(wind=parse_wind(wind), seed=seed)
+    loop = FlightLoop(make_controller(controller, gains), trajectory,
+                      keep_samples=keep_samples)
+    result = fly_in_process(vehicle, loop, duration_s)
+    return Run("", controller, result, loop.samples or [])
+
+
+def _scenarios(args: argparse.Namespace) -> list[Scenario]:
+    if args.trajectory:
+        stem = pathlib.Path(args.trajectory).stem
+        load_trajectory(args.trajectory)  # refuse a bad file before flying anything
+        return [Scenario(stem, args.trajectory, args.wind or "none")]
+    names = list(SCENARIOS) if args.scenario == "all" else [args.scenario]
+    out = [SCENARIOS[n] for n in names]
+    if args.wind:
+        out = [Scenario(s.name, s.trajectory, args.wind) for s in out]
+    return out
+
+
+def _controllers(text: str) -> list[str]:
+    names = [c.strip() for c in text.split(",") if c.strip()]
+    known = controller_names()
+    for name in names:
+        if name not in known:
+            raise FwUavError(f"--controllers: unknown controller {name!r} "
+                             f"(known: {', '.join(known)})")
+    if not names:
+        raise FwUavError("--controllers: give at least one controller")
+    return names
+
+
+def print_table(scenario: str, runs: Sequence[Run]) -> None:
+    paper = PAPER_RMSE_M.get(scenario, {})
+    print(f"\n== {scenario} ==")
+    print(f"{'controller':<9} {'RMSE m':>9} {'>20s m':>9} {'xtrack m':>9} {'max m':>8} "
+          f"{'us med':>8} {'us p99':>8} {'wall s':>7} {'paper m':>8}")
+    for r in runs:
+        x = r.result
+        ref = paper.get(r.controller)
+        note = " DIVERGED" if x.diverged else ""
+        print(f"{r.controller:<9} {x.rmse_m:9.4f} {x.rmse_settled_m:9.4f} "
+              f"{x.xtrack_rmse_m:9.4f} {x.max_err_m:8.3f} {x.compute_us_median:8.1f} "
+              f"{x.compute_us_p99:8.1f} {x.wall_s:7.2f} "
+              f"{'' if ref is None else f'{ref:8.4f}'}{note}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="fw-reproduce", description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", choices=[*SCENARIOS, "all"], default="all")
+    p.add_argument("--controllers", default=",".join(DEFAULT_CONTROLLERS))
+    p.add_argument("--trajectory", metavar="FILE.toml", help="fly this trajectory instead")
+    p.add_argument("--wind", metavar="SPEC", help="override the scenario's wind")
+    p.add_argument("--duration", type=float, default=160.0, metavar="S")
+    p.add_argument("--gains", metavar="FILE", help="gains TOML on top of config/gains.toml")
+    p.add_argument("--json", metavar="FILE", help="write the results as JSON")
+    p.add_argument("--plot", metavar="DIR", help="write PNG plots (needs matplotlib)")
+    p.add_argument("--seed", type=int, default=0)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if not 0.0 < args.duration <= 3600.0:
+            raise FwUavError(f"--duration: must be in (0, 3600] s, got {args.duration}")
+        controllers = _controllers(args.controllers)
+        scenarios = _scenarios(args)
+        for s in scenarios:
+            parse_wind(s.wind)
+        gains = load_gains(args.gains) if args.gains else load_gains()
+        if args.plot:
+            from tools import plots
+    except (FwUavError, ImportError) as exc:
+        sys.stderr.write(f"fw-reproduce: error: {exc}\n")
+        return 2
+    results: dict[str, dict[str, dict[str, object]]] = {}
+    for scenario in scenarios:
+        runs = []
+        for name in controllers:
+            if sys.stderr.isatty():
+                sys.stderr.write(f"\rfw-reproduce: {scenario.name} / {name} ...   ")
+                sys.stderr.flush()
+            run = fly(name, load_trajectory(scenario.trajectory), scenario.wind,
+                      args.duration, gains, keep_samples=bool(args.plot), seed=args.seed)
+            run.scenario = scenario.name
+            runs.append(run)
+        if sys.stderr.isatty():
+            sys.stderr.write("\r" + " " * 60 + "\r")
+        print_table(scenario.name, runs)
+        results[scenario.name] = {r.controller: _row(r.result) for r in runs}
+        if args.plot:
+            from tools import plots
+
+            plots.plot_scenario(pathlib.Path(args.plot), scenario.name, runs,
+                                load_trajectory(scenario.trajectory))
+    if args.json:
+        pathlib.Path(args.json).write_text(json.dumps({"scenarios": results}, indent=2) + "\n")
+    return 0
+
+
+def _row(result: FlightResult) -> dict[str, object]:
+    row = result.as_dict()
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+            for k, v in row.items()}
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
