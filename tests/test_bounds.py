@@ -1,0 +1,48 @@
+"""The acceleration bound on the circle's whole-run RMSE."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from mavlink_bridge.vocabulary import GuidanceCommand
+from sim_vehicle.vehicle import SimVehicle
+from tools.bounds import circle_start_bound
+
+
+def test_bound_is_positive_and_vanishes_when_the_start_speed_matches() -> None:
+    b = circle_start_bound()
+    assert 0.2 < b.rmse_lower_bound_m < 1.0
+    assert b.max_error_lower_bound_m > 1.0
+    slow = circle_start_bound(omega_radps=24.984 / 450.0)  # reference at the start speed
+    assert slow.rmse_lower_bound_m == pytest.approx(0.0, abs=1e-9)
+    assert circle_start_bound(altitude_loss_m=2.0).rmse_lower_bound_m < b.rmse_lower_bound_m
+
+
+def test_no_flight_beats_the_bound_on_distance_from_the_start() -> None:
+    """Full speed ahead from Table II, straight: the distance flown stays within s(t)."""
+    sim = SimVehicle()
+    s = sim.reset()
+    lowest = 120.0
+    for _ in range(1000):
+        s = sim.step(GuidanceCommand(40.0, 0.0, 120.0))
+        lowest = min(lowest, s.altitude_m)
+    dip = 120.0 - lowest
+    assert 0.0 < dip < 3.0
+    # the real vehicle covers no more ground than the bound's s(t) allows, and not much
+    # less (the bound is not loose by more than 10 %)
+    reach = _s_of_t(10.0, dip)
+    assert 0.9 * reach <= math.hypot(s.north_m, s.east_m) <= reach
+
+
+def _s_of_t(t_end: float, dip: float) -> float:
+    """s(t) of the bound, recomputed from its pieces for a straight flight."""
+    from sim_vehicle.params import GRAVITY_MPS2, AirframeParams
+    from tools.bounds import level_full_flap_accel
+
+    p, v, s, dt = AirframeParams(), 24.984, 0.0, 0.01
+    for _ in range(round(t_end / dt)):
+        v += level_full_flap_accel(p, v) * dt
+        s += math.sqrt(v * v + 2.0 * GRAVITY_MPS2 * dip) * dt
+    return s

@@ -1,0 +1,95 @@
+"""A lower bound on any controller's whole-run circle RMSE, from the acceleration limit.
+
+The paper's circle (eq 26) moves its reference at R omega = 28.3 m/s from t = 0, while
+Table II starts the vehicle at 25.0 m/s. Holding altitude, the vehicle can gain speed
+no faster than in level flight at full flapping frequency: the angle of attack alpha is
+the one at which lift and the flapping force's normal component carry the weight, and
+then m a_max = kx f_max cos(alpha) + kz f_max sin(alpha) - D (eq 1's body-z force has a
+component along the flight path), with the most favourable elevator drag. It ignores
+the flapping lag and the pitch transient, so it overestimates the acceleration and the
+bound below is safe for any controller that holds altitude.
+
+A vehicle that dips by up to dh below the reference altitude may trade that height for
+speed: V <= sqrt(V_level^2 + 2 g dh). Any path flown from the origin up to time t has
+length at most s(t) = int V dt, so the vehicle is at most s(t) from the origin, while
+the reference is at the chord 2 R sin(omega t / 2): the error is at least
+chord(t) - s(t) whenever that is positive. `python -m tools.bounds` prints the bound on
+the RMSE over the run for dh = 0 and for a 2 m dip.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from sim_vehicle.params import GRAVITY_MPS2, AirframeParams
+from sim_vehicle.vehicle import TABLE_II
+
+
+@dataclass(frozen=True, slots=True)
+class StartBound:
+    rmse_lower_bound_m: float
+    max_error_lower_bound_m: float
+    catch_up_s: float
+    a_max_start_mps2: float
+
+
+def level_full_flap_accel(p: AirframeParams, airspeed_mps: float) -> float:
+    """Along-path acceleration (m/s^2) in level flight at the top flapping frequency."""
+    f, qs = p.flap_freq_max_hz, 0.5 * p.rho * airspeed_mps**2 * p.S_wing
+
+    def excess_lift(alpha: float) -> float:  # normal force (up) minus weight
+        return (qs * (p.C_L_0 + p.C_L_alpha * alpha) + p.kx * f * math.sin(alpha)
+                - p.kz * f * math.cos(alpha) - p.mass_kg * GRAVITY_MPS2)
+
+    lo, hi = -0.3, p.alpha0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if excess_lift(mid) > 0.0 else (mid, hi)
+    alpha = 0.5 * (lo + hi)
+    cd = p.C_D_0 + p.C_D_alpha * alpha - abs(p.C_D_delta_e) * p.elevator_max_rad
+    return (p.kx * f * math.cos(alpha) + p.kz * f * math.sin(alpha) - qs * cd) / p.mass_kg
+
+
+def circle_start_bound(params: AirframeParams | None = None, radius_m: float = 450.0,
+                       omega_radps: float = math.pi / 50.0, duration_s: float = 160.0,
+                       dt: float = 0.01, altitude_loss_m: float = 0.0) -> StartBound:
+    p = params or AirframeParams()
+    speeds = [20.0 + 0.5 * k for k in range(41)]  # 20..40 m/s
+    accel = [level_full_flap_accel(p, v) for v in speeds]
+
+    def a_of(v: float) -> float:
+        i = min(max(int((v - speeds[0]) / 0.5), 0), len(speeds) - 2)
+        w = (v - speeds[i]) / 0.5
+        return max(0.0, accel[i] * (1 - w) + accel[i + 1] * w)
+
+    v = math.hypot(TABLE_II.u_mps, TABLE_II.w_mps)
+    a0 = a_of(v)
+    s = sq = worst = 0.0
+    catch_up = 0.0
+    n = round(duration_s / dt)
+    for k in range(1, n + 1):
+        v += a_of(v) * dt
+        s += math.sqrt(v * v + 2.0 * GRAVITY_MPS2 * altitude_loss_m) * dt
+        t = k * dt
+        gap = max(0.0, 2.0 * radius_m * math.sin(omega_radps * t / 2.0) - s)
+        if gap > 0.0:
+            catch_up = t
+        sq += gap * gap
+        worst = max(worst, gap)
+    return StartBound(math.sqrt(sq / n), worst, catch_up, a0)
+
+
+def main() -> int:
+    for dh in (0.0, 2.0):
+        b = circle_start_bound(altitude_loss_m=dh)
+        print(f"circle from Table II, altitude dip <= {dh:.0f} m: a_max at 25 m/s = "
+              f"{b.a_max_start_mps2:.3f} m/s^2 (level, full flapping); any controller's "
+              f"error is >= {b.max_error_lower_bound_m:.3f} m at worst and its whole-run "
+              f"RMSE >= {b.rmse_lower_bound_m:.4f} m (no catching up before "
+              f"t = {b.catch_up_s:.2f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
