@@ -28,6 +28,7 @@ import zenoh
 
 from mavlink_bridge import keys
 from mavlink_bridge.errors import ConfigError
+from mavlink_bridge.messages import Message, message_source, message_to_dict
 from mavlink_bridge.vocabulary import VehicleState
 from mavlink_bridge.zenoh_config import ZenohSettings, open_session
 
@@ -171,6 +172,7 @@ class Relay:
         self._status: dict[str, Any] = dict.fromkeys(STATUS_FIELDS)
         self._started_wall_s = time.time()
         self._publishers: dict[str, zenoh.Publisher] = {}
+        self._mavlink_keys: dict[tuple[int, int, str], str] = {}
         self._closed = False
         self._session = open_session(settings)
         try:
@@ -197,6 +199,19 @@ class Relay:
         """
         key = mavlink_header_key(msg_dict)
         self._enqueue(key, lambda: msg_dict)
+
+    def publish_message(self, msg: Message) -> None:
+        """Queue a received pymavlink message; its dict is built on the relay's thread.
+
+        For a control loop: costs the caller one key lookup and an append, not the
+        message_to_dict conversion. The message must not be mutated afterwards.
+        """
+        sysid, compid, _, _ = message_source(msg)
+        name = msg.get_type()
+        key = self._mavlink_keys.get((sysid, compid, name))
+        if key is None:
+            key = self._mavlink_keys[(sysid, compid, name)] = keys.mavlink_key(sysid, compid, name)
+        self._enqueue(key, lambda: message_to_dict(msg))
 
     def publish_state(self, state: VehicleState, seq: int) -> None:
         """Queue one decoded state sample for fwuav/<sysid>/state.

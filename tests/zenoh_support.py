@@ -37,7 +37,8 @@ def cli(name: str) -> list[str]:
     script = BIN / name
     if script.exists():
         return [str(script)]
-    module = {"fw-monitor": "tools.monitor", "fw-router": "mavlink_bridge.router_cli"}[name]
+    module = {"fw-monitor": "tools.monitor", "fw-router": "mavlink_bridge.router_cli",
+              "fw-relay": "mavlink_bridge.relay_cli"}[name]
     return [sys.executable, "-m", module]
 
 

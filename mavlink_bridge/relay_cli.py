@@ -1,0 +1,121 @@
+"""fw-relay: republish a MAVLink link's telemetry on Zenoh, with no companion on it.
+
+    fw-relay --connect URL [--sysid N] [--duration S] [zenoh flags]
+
+Every message heard from the vehicle goes to mavlink/<sysid>/<compid>/<NAME>, the
+decoded state to fwuav/<sysid>/state; fwuav/<sysid>/status answers mode, armed and link
+health; the liveliness token is fwuav/<sysid>/alive/relay. The relay listens only (it
+sends its own HEARTBEAT as an onboard component, as a ground station would).
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+
+from mavlink_bridge import ids, keys
+from mavlink_bridge.errors import FwUavError
+from mavlink_bridge.link import Link
+from mavlink_bridge.relay import Relay
+from mavlink_bridge.telemetry import TelemetryDecoder
+from mavlink_bridge.zenoh_config import add_zenoh_arguments, settings_from_args
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="fw-relay", description=__doc__.splitlines()[0])
+    p.add_argument("--connect", default="udpin:0.0.0.0:14550", metavar="URL",
+                   help="MAVLink connection string (default udpin:0.0.0.0:14550, the GCS port)")
+    p.add_argument("--sysid", type=int, default=None,
+                   help="vehicle system id (default: the first autopilot heard)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S seconds of wall time")
+    p.add_argument("--timeout", type=float, default=10.0, metavar="S",
+                   help="give up if no autopilot heartbeat arrives within S seconds")
+    add_zenoh_arguments(p)
+    return p
+
+
+def _wait_for_vehicle(link: Link, sysid: int | None, timeout_s: float) -> int:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        msg = link.recv(0.2)
+        if msg is None or msg.get_type() != "HEARTBEAT":
+            continue
+        if msg.autopilot == ids.MAV_AUTOPILOT_INVALID:
+            continue
+        if sysid is None or msg.get_srcSystem() == sysid:
+            return msg.get_srcSystem()
+    raise TimeoutError(f"no autopilot heartbeat within {timeout_s:g} s")
+
+
+def run(link: Link, relay: Relay, sysid: int, stop: threading.Event,
+        duration_s: float | None) -> int:
+    """Relay until stopped; returns the number of messages republished."""
+    decoder = TelemetryDecoder(system_id=sysid)
+    end = None if duration_s is None else time.monotonic() + duration_s
+    n = seq = 0
+    last_status = 0.0
+    while not stop.is_set() and (end is None or time.monotonic() < end):
+        msg = link.recv(0.1)
+        now = time.monotonic()
+        if now - last_status > 0.5:
+            status = decoder.status()
+            relay.set_status(mode=None if status is None else status.mode,
+                             armed=None if status is None else status.armed,
+                             link=link_health(link, sysid))
+            last_status = now
+        if msg is None or msg.get_srcSystem() != sysid:
+            continue
+        relay.publish_message(msg)
+        n += 1
+        state = decoder.update(msg)
+        if state is not None:
+            relay.publish_state(state, seq)
+            seq += 1
+    return n
+
+
+def link_health(link: Link, sysid: int) -> dict[str, object]:
+    """What a monitor wants to know of the MAVLink side."""
+    c = link.counters()
+    return {"alive": link.peer_alive(sysid, ids.MAV_COMP_ID_AUTOPILOT1),
+            "received": c.received, "lost": c.lost, "bad_crc": c.bad_crc}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    try:
+        settings = settings_from_args(args)
+        # a listener on the vehicle's link, identified as a ground-station-side computer
+        link = Link.open(args.connect, source_system=255,
+                         source_component=ids.MAV_COMP_ID_ONBOARD_COMPUTER)
+    except FwUavError as exc:
+        print(f"fw-relay: error: {exc}", file=sys.stderr)
+        return 2
+    with link:
+        try:
+            sysid = _wait_for_vehicle(link, args.sysid, args.timeout)
+            relay = Relay(settings, sysid, keys.ROLE_RELAY)
+        except TimeoutError as exc:
+            print(f"fw-relay: {exc}", file=sys.stderr)
+            return 3
+        except FwUavError as exc:
+            print(f"fw-relay: error: {exc}", file=sys.stderr)
+            return 2
+        print(f"fw-relay: vehicle {sysid} on {args.connect} -> zenoh "
+              f"{settings.describe()}", flush=True)
+        with relay:
+            n = run(link, relay, sysid, stop, args.duration)
+        print(f"fw-relay: {n} messages republished, relay {relay.counters()}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
