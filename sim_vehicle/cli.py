@@ -1,18 +1,38 @@
 """fw-sim: the flapping-wing autopilot emulator.
 
-`fw-sim --offline` flies the paper's circle in-process and prints its tracking error.
+By default it is a PX4-looking flight controller on MAVLink 2, laid out like PX4 SITL:
+it sends to UDP 127.0.0.1:14550 (ground station) and 127.0.0.1:14540 + N (companion,
+offboard API) and serves TCP 5760 + 10 N to any client; `--out` replaces the UDP
+defaults. The vehicle starts airborne at the paper's Table II state (120 m, 25 m/s,
+heading north), armed, loitering around that point. `--speedup` runs sim time faster
+than the wall clock; every message carries sim time. SIGINT/SIGTERM stop it cleanly
+with a summary. `fw-sim --offline` flies the paper's circle in-process and prints its
+tracking error.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import signal
 import sys
+import threading
 import time
 
-from mavlink_bridge.errors import FwUavError
+from mavlink_bridge.errors import ConfigError, FwUavError
+from mavlink_bridge.telemetry import GeoOrigin
+from sim_vehicle.firmware import Firmware
 from sim_vehicle.offline import fly_offline_circle
-from sim_vehicle.params import load_params
-from sim_vehicle.wind import parse_wind
+from sim_vehicle.params import AirframeParams, load_params
+from sim_vehicle.vehicle import SimVehicle
+from sim_vehicle.wind import WindModel, parse_wind
+
+OFFLINE_DURATION_S = 160.0
+START_HELP = (
+    "airborne (the only start): in the air at Table II (120 m above home, 25 m/s, "
+    "heading north), armed, AUTO_LOITER around that point - a flapping-wing is "
+    "hand-launched, so there is no ground phase to emulate"
+)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -25,32 +45,114 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="fw-sim", description=__doc__.splitlines()[0])
     p.add_argument("--offline", action="store_true",
                    help="fly the paper's circle in-process (no MAVLink) and print the error")
-    p.add_argument("--duration", type=float, default=160.0, metavar="S",
-                   help="flight time in seconds of simulated time (default 160)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S seconds of simulated time (default: 160 with "
+                        "--offline, run until stopped otherwise)")
     p.add_argument("--params", metavar="FILE", help="airframe parameters TOML")
     p.add_argument("--wind", default="none", metavar="SPEC",
                    help="none | steady:SPEED,FROM_DEG | crosswind | "
                         "dryden:light|moderate|severe[,SEED]")
     p.add_argument("--seed", type=int, default=0, help="seed of every random source")
     p.add_argument("--dt", type=float, default=0.01, help="integration step (s)")
+    m = p.add_argument_group("MAVLink (without --offline)")
+    m.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
+    m.add_argument("--instance", type=int, default=0, metavar="N",
+                   help="instance 0..9: adds N to the sysid and the companion port "
+                        "(14540 + N), 10 N to the TCP port (5760 + 10 N)")
+    m.add_argument("--out", action="append", metavar="URL",
+                   help="connection string to send to (repeatable); replaces the UDP "
+                        "defaults udpout:127.0.0.1:14550 and udpout:127.0.0.1:14540+N")
+    m.add_argument("--tcp", default="default", metavar="HOST:PORT|off",
+                   help="TCP port served to any client (default 0.0.0.0:5760+10N; off: none)")
+    m.add_argument("--home", default="47.397742,8.545594,488", metavar="LAT,LON,ALT",
+                   help="geodetic home = local NED origin, altitude MSL in m "
+                        "(default 47.397742,8.545594,488 as PX4 SITL)")
+    m.add_argument("--speedup", type=float, default=1.0, metavar="N",
+                   help="run N times faster than real time (default 1)")
+    m.add_argument("--start", choices=("airborne",), default="airborne", help=START_HELP)
+    m.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="set a firmware parameter at start, e.g. COM_OF_LOSS_T=2 (repeatable)")
+    m.add_argument("--tlog", metavar="FILE", help="record both directions to a .tlog")
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def parse_home(text: str) -> GeoOrigin:
+    parts = text.split(",")
     try:
-        params = load_params(args.params)
-        wind = parse_wind(args.wind, dt_s=args.dt)
-        if not 0.0 < args.duration <= 36000.0:
-            raise FwUavError(f"--duration: must be in (0, 36000] s, got {args.duration}")
-        if not args.offline:
-            raise FwUavError("the MAVLink face is not built in yet: use --offline")
-        t0 = time.perf_counter()
-        r = fly_offline_circle(args.duration, params, wind, args.seed, args.dt)
-        wall = time.perf_counter() - t0
-    except FwUavError as exc:
-        sys.stderr.write(f"fw-sim: error: {exc}\n")
-        return 2
+        lat, lon, alt = (float(v) for v in parts)
+    except ValueError:
+        raise ConfigError(f"--home {text!r}: expected LAT,LON,ALT (three numbers)") from None
+    if not (abs(lat) <= 89.0 and abs(lon) <= 180.0 and -500.0 <= alt <= 9000.0):
+        raise ConfigError(f"--home {text!r}: LAT in [-89, 89], LON in [-180, 180], "
+                          "ALT in [-500, 9000] m")
+    return GeoOrigin(lat, lon, alt)
+
+
+def _tcp(text: str) -> str | None:
+    return None if text.lower() in ("off", "none") else text
+
+
+def _apply_params(firmware: Firmware, items: list[str]) -> None:
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            number = float(value)
+        except ValueError:
+            number = math.nan
+        if not sep or not math.isfinite(number):
+            raise ConfigError(f"--param {item!r}: expected NAME=NUMBER")
+        ok, reason = firmware.set_param(name.strip(), number)
+        if not ok:
+            raise ConfigError(f"--param {item!r}: {reason}")
+
+
+def _check_mavlink_args(args: argparse.Namespace) -> int:
+    """The system id, after checking the MAVLink-only flags."""
+    if not 0 <= args.instance <= 9:
+        raise ConfigError(f"--instance: must be in 0..9, got {args.instance}")
+    sysid = args.sysid + args.instance
+    if not 1 <= sysid <= 255:
+        raise ConfigError(f"--sysid: sysid + instance must be in 1..255, got {sysid}")
+    if not (math.isfinite(args.speedup) and 0.0 < args.speedup <= 1000.0):
+        raise ConfigError(f"--speedup: must be in (0, 1000], got {args.speedup}")
+    if args.duration is not None and not 0.0 < args.duration <= 1e7:
+        raise ConfigError(f"--duration: must be in (0, 1e7] s, got {args.duration}")
+    return sysid
+
+
+def _serve(args: argparse.Namespace, params: AirframeParams, wind: WindModel) -> int:
+    from sim_vehicle.endpoint import VehicleEndpoint, server_endpoints
+
+    sysid = _check_mavlink_args(args)
+    origin = parse_home(args.home)
+    firmware = Firmware(SimVehicle(params, wind, dt=args.dt, seed=args.seed))
+    _apply_params(firmware, args.param)
+    urls = server_endpoints(args.instance, args.out, _tcp(args.tcp))
+    endpoint = VehicleEndpoint.open(firmware, urls, system_id=sysid, origin=origin,
+                                    tlog_path=args.tlog)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    s = firmware.state
+    print(f"fw-sim: sysid {sysid} compid 1, PX4 flapping-wing airborne {firmware.mode} armed at "
+          f"{s.altitude_m:.0f} m over {origin.lat_deg:.6f},{origin.lon_deg:.6f},"
+          f"{origin.alt_msl_m:g}; endpoints {' '.join(endpoint.link.urls)}; "
+          f"speedup {args.speedup:g}x", flush=True)
+    try:
+        summary = endpoint.run(speedup=args.speedup, duration_s=args.duration, stop=stop)
+    finally:
+        endpoint.close()
+    print(f"fw-sim: stopped: {summary.line()}", flush=True)
+    return 0
+
+
+def _offline(args: argparse.Namespace, params: AirframeParams, wind: WindModel) -> int:
+    duration = OFFLINE_DURATION_S if args.duration is None else args.duration
+    if not 0.0 < duration <= 36000.0:
+        raise FwUavError(f"--duration: must be in (0, 36000] s, got {duration}")
+    t0 = time.perf_counter()
+    r = fly_offline_circle(duration, params, wind, args.seed, args.dt)
+    wall = time.perf_counter() - t0
     print(f"circle R=450 m, omega=pi/50, 120 m, wind {wind.spec}: {r.sim_s:.0f} s simulated "
           f"in {wall:.2f} s ({r.sim_s / wall:.0f}x real time)")
     print(f"  position RMSE {r.rmse_m:.3f} m (after 20 s: {r.rmse_settled_m:.4f} m), "
@@ -58,6 +160,19 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  cross-track RMSE {r.xtrack_rmse_m:.3f} m, max after 20 s "
           f"{r.max_xtrack_settled_m:.3f} m")
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        params = load_params(args.params)
+        wind = parse_wind(args.wind, dt_s=args.dt)
+        if args.offline:
+            return _offline(args, params, wind)
+        return _serve(args, params, wind)
+    except FwUavError as exc:
+        sys.stderr.write(f"fw-sim: error: {exc}\n")
+        return 2
 
 
 if __name__ == "__main__":

@@ -7,8 +7,9 @@ follow PX4:
   style bookkeeping on sim time); while in OFFBOARD, setpoint loss longer than
   COM_OF_LOSS_T (default 1 s) -> AUTO_LOITER around the current position, with a
   STATUSTEXT.
-- A rejected setpoint (NaN, out of range, unsupported frame/mask) is counted, reported,
-  and the last valid setpoint stays active.
+- A rejected setpoint (NaN, out of range, unsupported frame/mask) is counted (by reason
+  code), reported (at most one STATUSTEXT event per REJECT_REPORT_INTERVAL_S of sim
+  time, with how many were not reported), and the last valid setpoint stays active.
 - The vehicle starts airborne and armed in AUTO_LOITER around its start point (a
   hand-launched flapping-wing); disarming in the air needs the force flag.
 - MANUAL / STABILIZED hold wings level at trim pitch and thrust (no RC here); ALTCTL
@@ -32,6 +33,8 @@ from sim_vehicle.vehicle import SimVehicle
 
 MODES = ("MANUAL", "STABILIZED", "ALTCTL", "POSCTL", "AUTO_LOITER", "AUTO_RTL",
          "AUTO_MISSION", "OFFBOARD")
+REJECT_REPORT_INTERVAL_S = 1.0
+"""Sim seconds between two 'setpoint rejected' events (a bad stream must not flood)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -80,6 +83,7 @@ class FirmwareCounters:
     setpoints_rejected: int = 0
     offboard_losses: int = 0
     last_reject_reason: str = ""
+    rejected_by_code: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass
@@ -114,6 +118,9 @@ class Firmware:
         self.home = (self.state.north_m, self.state.east_m, self.state.altitude_m)
         self.setpoint: Command | None = None
         self.setpoint_time_s = -math.inf
+        self.active_command: Command | None = None  # what the inner loop flew last step
+        self._reject_report_s = -math.inf
+        self._unreported = 0
         self._stream = _Stream()
         self._hold: Command | None = None
         self._orbit: OrbitGuidance | None = None
@@ -137,10 +144,19 @@ class Firmware:
                 raise ConfigError(f"airspeed {command.airspeed_mps:.1f} m/s outside "
                                   f"[{lo:g}, {hi:g}]")
 
-    def on_setpoint_rejected(self, reason: str) -> None:
-        self.counters.setpoints_rejected += 1
-        self.counters.last_reject_reason = reason
-        self.events.append((4, f"setpoint rejected: {reason}"[:50]))
+    def on_setpoint_rejected(self, reason: str, code: str = "invalid") -> None:
+        """Count a refused setpoint; report it unless one was reported < 1 s ago."""
+        c = self.counters
+        c.setpoints_rejected += 1
+        c.last_reject_reason = reason
+        c.rejected_by_code[code] = c.rejected_by_code.get(code, 0) + 1
+        now = self.state.time_s
+        if now - self._reject_report_s < REJECT_REPORT_INTERVAL_S:
+            self._unreported += 1
+            return
+        more = f" (+{self._unreported} more)" if self._unreported else ""
+        self.events.append((4, f"setpoint rejected: {reason}{more}"))
+        self._reject_report_s, self._unreported = now, 0
 
     def set_mode(self, mode: str) -> tuple[bool, str]:
         """Switch mode; OFFBOARD needs a healthy setpoint stream (as PX4)."""
@@ -195,7 +211,8 @@ class Firmware:
             self.mode = "AUTO_LOITER"
             self._enter(self.mode)
             self.events.append((2, "Offboard setpoint lost: loitering"))
-        self.state = self.vehicle.step(self._command())
+        self.active_command = self._command()
+        self.state = self.vehicle.step(self.active_command)
         return self.state
 
     def _command(self) -> Command:

@@ -1,0 +1,347 @@
+"""fw-sim's MAVLink face: the emulated firmware behind an endpoint that looks like PX4.
+
+One loop, one thread, sim time throughout. Each step (`tick`): take what arrived since
+the last step (setpoints, commands, parameter and time requests) and act on it, step
+the firmware one dt, send the streams due at the new sim time, then the firmware's
+events as STATUSTEXT; when the mode or armed state changed, the HEARTBEAT changes and
+one is sent at once (the link keeps sending it at 1 Hz of wall time). Every time field
+is sim time: time_boot_ms = sim time, TIMESYNC tc1 = sim time in ns, SYSTEM_TIME =
+start epoch + sim time. `run` paces the steps against time.monotonic() with a
+deadline schedule at `speedup` times real time; a step that starts late by more than
+one step period (and more than OVERRUN_MIN_S, below which lateness is the OS timer's
+jitter) is an overrun: it runs at once, without sleeping, to catch up. More than
+MAX_LAG_S behind, the schedule restarts from now (a resync) instead of racing through
+the backlog.
+
+Setpoints (SET_POSITION_TARGET_LOCAL_NED -> guidance interface, SET_ATTITUDE_TARGET ->
+attitude interface) must be addressed to this system (component ours or 0); others,
+non-finite or out-of-range ones and unsupported frames/type_masks are rejected with a
+reason code, counted, and reported by the firmware's rate-limited STATUSTEXT.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from mavlink_bridge import autopilot_messages as am
+from mavlink_bridge import ids, px4, setpoints, telemetry
+from mavlink_bridge.commands import command_ack
+from mavlink_bridge.errors import ConfigError
+from mavlink_bridge.identity import server_urls
+from mavlink_bridge.link import Link
+from mavlink_bridge.messages import Message
+from mavlink_bridge.setpoints import SetpointLimits, SetpointRejected
+from mavlink_bridge.telemetry import GeoOrigin
+from mavlink_bridge.vocabulary import AttitudeCommand, GuidanceCommand, VehicleState
+from sim_vehicle.command_protocol import CommandServer
+from sim_vehicle.firmware import Firmware
+from sim_vehicle.param_protocol import ParamServer
+from sim_vehicle.streams import StreamScheduler
+
+MAX_LAG_S = 1.0
+"""Wall seconds behind schedule after which the pacing restarts from now."""
+OVERRUN_MIN_S = 0.001
+"""Lateness (wall s) below which a late step is timer jitter, not an overrun."""
+REQUESTABLE = ("AUTOPILOT_VERSION",)
+PX4_SITL_HOME = GeoOrigin()
+"""PX4 SITL's default home (47.397742, 8.545594, 488 m)."""
+"""Messages sent only on request (besides every stream)."""
+
+
+def server_endpoints(
+    instance: int = 0, out_urls: Sequence[str] | None = None, tcp: str | None = "default"
+) -> list[str]:
+    """The endpoints of instance N, as PX4 SITL lays them out.
+
+    out_urls replace the two UDP defaults (14550 and 14540 + N); tcp is "default"
+    (tcpin 0.0.0.0:5760 + 10 N), a HOST:PORT to serve instead, or None for no TCP.
+    """
+    defaults = server_urls(instance)
+    urls = list(out_urls) if out_urls else defaults[:2]
+    if tcp == "default":
+        urls.append(defaults[2])
+    elif tcp is not None:
+        urls.append(f"tcpin:{tcp}")
+    return urls
+
+
+@dataclass(frozen=True, slots=True)
+class RunSummary:
+    """What one run did: clocks, steps, setpoints, failsafes, link traffic."""
+
+    sim_s: float
+    wall_s: float
+    steps: int
+    overruns: int
+    resyncs: int
+    setpoints_accepted: int
+    setpoints_rejected: int
+    rejected_by_code: tuple[tuple[str, int], ...]
+    offboard_losses: int
+    commands: int
+    commands_unsupported: int
+    link_sent: int
+    link_received: int
+
+    def line(self) -> str:
+        ratio = self.sim_s / self.wall_s if self.wall_s > 0 else math.inf
+        codes = ", ".join(f"{c} {n}" for c, n in self.rejected_by_code)
+        return (
+            f"sim {self.sim_s:.2f} s in {self.wall_s:.2f} s wall ({ratio:.2f}x), "
+            f"{self.steps} steps, overruns {self.overruns}, resyncs {self.resyncs}; "
+            f"setpoints accepted {self.setpoints_accepted} rejected {self.setpoints_rejected}"
+            f"{f' ({codes})' if codes else ''}; offboard losses {self.offboard_losses}; "
+            f"commands {self.commands} (unsupported {self.commands_unsupported}); "
+            f"link sent {self.link_sent} received {self.link_received}"
+        )
+
+
+class VehicleEndpoint:
+    """A Firmware served over a Link with the identity of that link (sysid, compid)."""
+
+    def __init__(
+        self, firmware: Firmware, link: Link, *, origin: GeoOrigin = PX4_SITL_HOME,
+        unix_epoch_s: float | None = None,
+    ) -> None:
+        self.firmware, self.link, self.origin = firmware, link, origin
+        self.system_id, self.component_id = link.source_system, link.source_component
+        self.unix_epoch_s = time.time() if unix_epoch_s is None else unix_epoch_s
+        self.streams = StreamScheduler(firmware.vehicle.dt, start_s=firmware.state.time_s)
+        self.params = ParamServer(firmware)
+        self.commands = CommandServer(firmware, self.streams, REQUESTABLE, self._now)
+        self.steps = self.overruns = self.resyncs = self.commands_handled = 0
+        self.load = 0.0
+        self._text_id = 0
+        self._hb_key: tuple[str, bool] | None = None
+        self._encoders: dict[str, Callable[[], Message | None]] = self._make_encoders()
+        self._handlers: dict[str, Callable[[Message], None]] = {
+            "SET_POSITION_TARGET_LOCAL_NED": self._on_setpoint,
+            "SET_ATTITUDE_TARGET": self._on_setpoint,
+            "COMMAND_LONG": self._on_command,
+            "COMMAND_INT": self._on_command,
+            "SET_MODE": self._on_set_mode,
+            "PARAM_REQUEST_LIST": self._on_param,
+            "PARAM_REQUEST_READ": self._on_param,
+            "PARAM_SET": self._on_param,
+            "TIMESYNC": self._on_timesync,
+            "MISSION_REQUEST_LIST": self._on_mission_list,
+        }
+        self._sync_heartbeat()
+
+    @classmethod
+    def open(
+        cls, firmware: Firmware, urls: Sequence[str], *, system_id: int = 1,
+        origin: GeoOrigin = PX4_SITL_HOME, tlog_path: str | None = None,
+    ) -> VehicleEndpoint:
+        """Open the link (LinkError naming a URL that cannot be opened) and serve it."""
+        mode, armed = firmware.mode, firmware.armed
+        link = Link.open_server(
+            list(urls), source_system=system_id, source_component=ids.MAV_COMP_ID_AUTOPILOT1,
+            heartbeat=px4.vehicle_heartbeat(mode, armed), tlog_path=tlog_path,
+        )  # fmt: skip
+        return cls(firmware, link, origin=origin)
+
+    def close(self) -> None:
+        self.link.close()
+
+    def _now(self) -> float:
+        return self.firmware.state.time_s
+
+    # --- one step ------------------------------------------------------------------
+    def tick(self) -> VehicleState:
+        """Handle what arrived, step the firmware, send what is due."""
+        for msg in self.link.drain():
+            handler = self._handlers.get(msg.get_type())
+            if handler is not None:
+                handler(msg)
+        state = self.firmware.step()
+        self.steps += 1
+        for name in self.streams.due(state.time_s):
+            self._send_named(name)
+        events = self.firmware.events
+        while events:
+            severity, text = events.popleft()
+            self._statustext(severity, text)
+        if (self.firmware.mode, self.firmware.armed) != self._hb_key:
+            self._sync_heartbeat()
+        return state
+
+    def _send_named(self, name: str) -> None:
+        msg = self._encoders[name]()
+        if msg is not None:
+            self.link.send(msg)
+
+    def _statustext(self, severity: int, text: str) -> None:
+        self._text_id += 1
+        for msg in am.statustext_messages(severity, text, self._text_id):
+            self.link.send(msg)
+
+    def _sync_heartbeat(self) -> None:
+        fw = self.firmware
+        self._hb_key = (fw.mode, fw.armed)
+        status = ids.MAV_STATE_ACTIVE if fw.armed else ids.MAV_STATE_STANDBY
+        spec = px4.vehicle_heartbeat(fw.mode, fw.armed, system_status=status)
+        self.link.set_heartbeat(spec)
+        self.link.send(am.heartbeat_message(spec))
+
+    # --- streams -------------------------------------------------------------------
+    def _make_encoders(self) -> dict[str, Callable[[], Message | None]]:
+        fw, origin = self.firmware, self.origin
+
+        def wind() -> Message | None:
+            s = fw.state
+            return telemetry.wind_message(s, origin) if math.isfinite(s.wind_n_mps) else None
+
+        return {
+            "ATTITUDE": lambda: telemetry.attitude_message(fw.state),
+            "LOCAL_POSITION_NED": lambda: telemetry.local_position_message(fw.state),
+            "GLOBAL_POSITION_INT": lambda: telemetry.global_position_message(fw.state, origin),
+            "VFR_HUD": lambda: telemetry.vfr_hud_message(fw.state, origin, self._throttle()),
+            "WIND_COV": wind,
+            "ATTITUDE_TARGET": self._attitude_target,
+            "POSITION_TARGET_LOCAL_NED": self._position_target,
+            "GPS_RAW_INT": lambda: am.gps_raw_int_message(fw.state, origin),
+            "SYS_STATUS": lambda: am.sys_status_message(self.load),
+            "EXTENDED_SYS_STATE": lambda: am.extended_sys_state_message(in_air=True),
+            "HOME_POSITION": lambda: am.home_position_message((0.0, 0.0, 0.0), origin,
+                                                              fw.state.time_s),
+            "SYSTEM_TIME": lambda: am.system_time_message(fw.state.time_s, self.unix_epoch_s),
+            "AUTOPILOT_VERSION": lambda: am.autopilot_version_message(self.system_id),
+        }
+
+    def _throttle(self) -> float:
+        v = self.firmware.vehicle
+        p = v.params
+        return (v.actuators.flap_freq_hz - p.flap_freq_min_hz) / (
+            p.flap_freq_max_hz - p.flap_freq_min_hz)
+
+    def _attitude_target(self) -> Message:
+        """The inner loop's attitude setpoint (commanded, or from the guidance loops)."""
+        fw = self.firmware
+        cmd = fw.active_command
+        if not isinstance(cmd, AttitudeCommand):
+            ap = fw.vehicle.autopilot
+            cmd = AttitudeCommand(ap.roll_cmd_rad, ap.pitch_cmd_rad, fw.state.yaw_rad,
+                                  self._throttle())
+        return am.attitude_target_message(cmd, fw.state.time_s)
+
+    def _position_target(self) -> Message | None:
+        cmd = self.firmware.active_command
+        if isinstance(cmd, GuidanceCommand):
+            return am.position_target_message(cmd, self.firmware.state.time_s)
+        return None
+
+    # --- inputs ----------------------------------------------------------------------
+    def _addressed(self, msg: Message, *, broadcast_ok: bool = True) -> bool:
+        system, component = msg.target_system, msg.target_component
+        system_ok = system == self.system_id or (broadcast_ok and system == 0)
+        return system_ok and component in (0, self.component_id)
+
+    def _on_setpoint(self, msg: Message) -> None:
+        fw = self.firmware
+        if not self._addressed(msg, broadcast_ok=False):
+            fw.on_setpoint_rejected(
+                f"target {msg.target_system}/{msg.target_component} is not "
+                f"{self.system_id}/{self.component_id}", "target")
+            return
+        p = fw.params
+        limits = SetpointLimits(airspeed_min_mps=p["FW_AIRSPD_MIN"],
+                                airspeed_max_mps=p["FW_AIRSPD_MAX"])
+        try:
+            fw.on_setpoint(setpoints.decode_setpoint(msg, limits))
+        except SetpointRejected as exc:
+            fw.on_setpoint_rejected(exc.reason, exc.code)
+        except ConfigError as exc:
+            fw.on_setpoint_rejected(str(exc), "out_of_range")
+
+    def _on_command(self, msg: Message) -> None:
+        if not self._addressed(msg):
+            return
+        self.commands_handled += 1
+        if msg.get_type() == "COMMAND_INT":
+            params = (msg.param1, msg.param2, msg.param3, msg.param4,
+                      float(msg.x), float(msg.y), msg.z)
+        else:
+            params = (msg.param1, msg.param2, msg.param3, msg.param4,
+                      msg.param5, msg.param6, msg.param7)
+        outcome = self.commands.handle(msg.command, params)
+        command_ack(self.link, msg, outcome.result)
+        if outcome.text:
+            self._statustext(ids.MAV_SEVERITY_WARNING, outcome.text)
+        for name in outcome.reply_names:
+            self._send_named(name)
+        for reply in outcome.reply:
+            self.link.send(reply)
+
+    def _on_set_mode(self, msg: Message) -> None:
+        """SET_MODE (11): PX4 turns it into DO_SET_MODE with the custom mode unpacked."""
+        if msg.target_system != self.system_id:
+            return
+        custom = int(msg.custom_mode)
+        params = (float(msg.base_mode), float((custom >> 16) & 0xFF),
+                  float((custom >> 24) & 0xFF), 0.0, 0.0, 0.0, 0.0)
+        self.commands_handled += 1
+        outcome = self.commands.handle(ids.MAV_CMD_DO_SET_MODE, params)
+        if outcome.text:
+            self._statustext(ids.MAV_SEVERITY_WARNING, outcome.text)
+
+    def _on_param(self, msg: Message) -> None:
+        if self._addressed(msg):
+            for reply in self.params.handle(msg):
+                self.link.send(reply)
+
+    def _on_timesync(self, msg: Message) -> None:
+        reply = am.timesync_reply(msg, self.firmware.state.time_s)
+        if reply is not None:
+            self.link.send(reply)
+
+    def _on_mission_list(self, msg: Message) -> None:
+        if self._addressed(msg):
+            self.link.send(am.mission_count_message(msg))
+
+    # --- the paced loop ----------------------------------------------------------------
+    def run(
+        self, *, speedup: float = 1.0, duration_s: float | None = None,
+        stop: threading.Event | None = None,
+    ) -> RunSummary:
+        """Step at `speedup` x real time until `stop` is set or duration_s of sim time."""
+        if not (math.isfinite(speedup) and speedup > 0):
+            raise ConfigError(f"speedup {speedup} must be > 0")
+        stop = stop or threading.Event()
+        period = self.firmware.vehicle.dt / speedup
+        late = max(period, OVERRUN_MIN_S)
+        start = deadline = time.monotonic()
+        end_s = math.inf if duration_s is None else duration_s - 1e-9
+        while not stop.is_set() and self.firmware.state.time_s < end_s:
+            now = time.monotonic()
+            lag = now - deadline
+            if lag < 0.0:
+                time.sleep(-lag)
+            elif lag > late:
+                self.overruns += 1
+                if lag > MAX_LAG_S:
+                    self.resyncs += 1
+                    deadline = now
+            begin = time.monotonic()
+            self.tick()
+            busy = time.monotonic() - begin
+            self.load += 0.01 * (min(busy / period, 1.0) - self.load)
+            deadline += period
+        return self.summary(time.monotonic() - start)
+
+    def summary(self, wall_s: float) -> RunSummary:
+        c = self.firmware.counters
+        link = self.link.counters()
+        return RunSummary(
+            sim_s=self.firmware.state.time_s, wall_s=wall_s, steps=self.steps,
+            overruns=self.overruns, resyncs=self.resyncs,
+            setpoints_accepted=c.setpoints_accepted, setpoints_rejected=c.setpoints_rejected,
+            rejected_by_code=tuple(sorted(c.rejected_by_code.items())),
+            offboard_losses=c.offboard_losses, commands=self.commands_handled,
+            commands_unsupported=self.commands.unsupported, link_sent=link.sent,
+            link_received=link.received,
+        )  # fmt: skip
