@@ -5,7 +5,7 @@ setpoints and commands and reads its state, statustext events and parameters. Th
 follow PX4:
 - Offboard entry only after a setpoint stream of >= 2 Hz for > 1 s (COM_OF_LOSS_T
   style bookkeeping on sim time); while in OFFBOARD, setpoint loss longer than
-  COM_OF_LOSS_T (default 1 s) -> AUTO_LOITER around the current position, with a
+  COM_OF_LOSS_T (default 1 s) -> AUTO_LOITER centred on the current position, with a
   STATUSTEXT.
 - A rejected setpoint (NaN, out of range, unsupported frame/mask) is counted (by reason
   code), reported (at most one STATUSTEXT event per REJECT_REPORT_INTERVAL_S of sim
@@ -198,8 +198,8 @@ class Firmware:
         if spec.gain is not None:
             ap = self.vehicle.autopilot
             ap.gains = replace(ap.gains, **{spec.gain: float(value)})
-        elif name == "NAV_LOITER_RAD" and self.mode in ("AUTO_LOITER", "AUTO_MISSION"):
-            self._enter(self.mode)
+        elif name == "NAV_LOITER_RAD" and self._orbit is not None:
+            self._orbit.orbit = replace(self._orbit.orbit, radius_m=float(value))  # same centre
         return True, ""
 
     # -- stepping --------------------------------------------------------------------
@@ -228,11 +228,9 @@ class Firmware:
         speed = self.params["FW_AIRSPD_TRIM"]
         self._orbit = self._hold = None
         if mode in ("AUTO_LOITER", "AUTO_MISSION"):
-            self._orbit = self._orbit_at(s.north_m, s.east_m, s.altitude_m, speed)
+            self._orbit = self._orbit_around(s.north_m, s.east_m, s.altitude_m, speed)
         elif mode == "AUTO_RTL":
-            n, e, alt = self.home
-            self._orbit = OrbitGuidance(Orbit(n, e, self.params["NAV_LOITER_RAD"], 1, alt),
-                                        speed)
+            self._orbit = self._orbit_around(*self.home, speed)
         elif mode in ("MANUAL", "STABILIZED"):
             p = self.vehicle.params
             thrust = (trim.flap_freq_hz - p.flap_freq_min_hz) / (
@@ -242,9 +240,7 @@ class Firmware:
             self._hold = GuidanceCommand(speed, s.course_rad, s.altitude_m)
         # OFFBOARD flies self.setpoint
 
-    def _orbit_at(self, north: float, east: float, alt: float, speed: float) -> OrbitGuidance:
-        """Loiter around the current position: a circle through it, turning right."""
-        s, radius = self.state, self.params["NAV_LOITER_RAD"]
-        chi = s.course_rad
-        centre = (north - radius * math.sin(chi), east + radius * math.cos(chi))
-        return OrbitGuidance(Orbit(centre[0], centre[1], radius, 1, alt), speed)
+    def _orbit_around(self, north: float, east: float, alt: float,
+                      speed: float) -> OrbitGuidance:
+        """Loiter centred on a point, turning right (clockwise), as PX4's Hold does."""
+        return OrbitGuidance(Orbit(north, east, self.params["NAV_LOITER_RAD"], 1, alt), speed)

@@ -106,3 +106,13 @@ def test_rtl_heads_home(fw: Firmware) -> None:
     _run(fw, 60.0)
     assert math.hypot(fw.state.north_m, fw.state.east_m) < far
     assert abs(math.hypot(fw.state.north_m, fw.state.east_m) - 150.0) < 10.0
+
+
+def test_loiter_is_centred_on_the_point_and_radius_change_keeps_the_centre(fw: Firmware) -> None:
+    orbit = fw._orbit.orbit
+    assert (orbit.centre_n_m, orbit.centre_e_m) == pytest.approx((0.0, 0.0), abs=1e-9)
+    assert fw.set_param("NAV_LOITER_RAD", 300.0)[0]
+    moved = fw._orbit.orbit
+    assert moved.radius_m == 300.0 and moved.centre_n_m == orbit.centre_n_m
+    _run(fw, 120.0)
+    assert abs(math.hypot(fw.state.north_m, fw.state.east_m) - 300.0) < 5.0
