@@ -1,0 +1,172 @@
+"""fw-companion: fly a trajectory with a controller, over MAVLink, as a companion computer.
+
+    fw-companion --connect udpin:0.0.0.0:14540 --controller mfpc-l1 --trajectory circle
+
+Waits for the autopilot's heartbeat, asks for 100 Hz telemetry, streams setpoints,
+switches to OFFBOARD, flies the trajectory anchored where the vehicle is when control
+starts, hands back to AUTO_LOITER at the end (duration of vehicle time, Ctrl-C,
+SIGTERM) and writes its report.
+
+Exit status: 0 flown and handed back; 2 bad option, connection string or config file;
+3 no autopilot heartbeat within --timeout; 4 OFFBOARD not accepted within --timeout;
+5 the flight was cut short (telemetry lost, vehicle left OFFBOARD, divergence) or the
+hand-back was not accepted (the report is still written); 130 stopped before control.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import TypeVar
+
+from companion.attitude_loop import AttitudeLoop, load_attitude_gains
+from companion.controllers.base import controller_names, make_controller
+from companion.mavlink_session import (
+    SETPOINT_MODES,
+    CompanionSession,
+    Interrupted,
+    NoHeartbeat,
+    OffboardRefused,
+    SessionConfig,
+)
+from companion.report import build_report, check_writable, write_report
+from companion.trajectories import load_trajectory
+from mavlink_bridge import ids
+from mavlink_bridge.errors import ConfigError, FwUavError, LinkError
+from mavlink_bridge.link import Link
+
+DEFAULT_CONNECT = f"udpin:0.0.0.0:{ids.OFFBOARD_UDP_PORT}"
+EXIT_OK, EXIT_USAGE, EXIT_NO_HEARTBEAT, EXIT_NO_OFFBOARD, EXIT_CUT_SHORT = 0, 2, 3, 4, 5
+EXIT_INTERRUPTED = 130
+PROG = "fw-companion"
+T = TypeVar("T")
+R = TypeVar("R")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2, as for every bad input
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(EXIT_USAGE)
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
+    return value
+
+
+def _system_id(text: str) -> int:
+    if not (text.isdigit() and 1 <= int(text) <= 255):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a system id 1..255")
+    return int(text)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog=PROG, description=__doc__.splitlines()[0])
+    p.add_argument("--connect", default=DEFAULT_CONNECT, metavar="URL",
+                   help=f"autopilot connection string (default {DEFAULT_CONNECT})")
+    p.add_argument("--controller", default="mfpc-l1", metavar="NAME",
+                   help="trajectory controller (default mfpc-l1; see --list-controllers)")
+    p.add_argument("--trajectory", default="circle", metavar="NAME|FILE",
+                   help="circle, s-curve or a trajectory TOML file (default circle)")
+    p.add_argument("--setpoint", default="velocity", choices=SETPOINT_MODES,
+                   help="velocity: SET_POSITION_TARGET_LOCAL_NED; attitude: the companion "
+                        "closes course/altitude/airspeed and sends SET_ATTITUDE_TARGET")
+    p.add_argument("--duration", type=_positive, default=160.0, metavar="S",
+                   help="flight length in vehicle seconds (default 160)")
+    p.add_argument("--report", metavar="FILE", help="write the flight report (JSON) here")
+    p.add_argument("--tlog", metavar="FILE", help="record both directions as a .tlog")
+    p.add_argument("--timeout", type=_positive, default=10.0, metavar="S",
+                   help="wall seconds to wait for heartbeat, OFFBOARD, telemetry (default 10)")
+    p.add_argument("--attitude-gains", metavar="FILE",
+                   help="override keys of config/attitude_loop.toml (--setpoint attitude)")
+    p.add_argument("--sysid", type=_system_id, default=1, metavar="N",
+                   help="our MAVLink system id (default 1, the vehicle's; component 191)")
+    p.add_argument("--list-controllers", action="store_true", help="print them and exit")
+    return p
+
+
+@contextmanager
+def _stop_on_signals(session: CompanionSession) -> Iterator[None]:
+    """SIGINT and SIGTERM end the flight cleanly (hand-back and report) instead of killing."""
+    previous = {s: signal.signal(s, lambda *_: session.stop())
+                for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _flagged(flag: str, make: Callable[[T], R], value: T) -> R:
+    """make(value), with a ConfigError's message led by the flag that gave the value."""
+    try:
+        return make(value)
+    except ConfigError as exc:
+        raise ConfigError(f"{flag}: {exc}") from None
+
+
+def _prepare(args: argparse.Namespace) -> tuple[CompanionSession, Link]:
+    """Everything that can be refused at start, before anything is opened or flown."""
+    if args.report is not None:
+        check_writable(args.report, "--report")
+    controller = _flagged("--controller", make_controller, args.controller)
+    path = _flagged("--trajectory", load_trajectory, args.trajectory)
+    attitude = None
+    if args.setpoint == "attitude":
+        attitude = AttitudeLoop(_flagged("--attitude-gains", load_attitude_gains,
+                                         args.attitude_gains))
+    config = SessionConfig(setpoint=args.setpoint, duration_s=args.duration,
+                           timeout_s=args.timeout, status_line=sys.stderr.isatty())
+    try:
+        link = Link.open(args.connect, source_system=args.sysid,
+                         source_component=ids.MAV_COMP_ID_ONBOARD_COMPUTER,
+                         tlog_path=args.tlog)
+    except ConfigError as exc:
+        raise ConfigError(f"--connect {args.connect!r}: {exc}") from None
+    except LinkError as exc:
+        raise LinkError(f"--connect {args.connect!r}: {exc}") from None
+    return CompanionSession(link, controller, path, config, attitude), link
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.list_controllers:
+        print("\n".join(controller_names()))
+        return EXIT_OK
+    try:
+        session, link = _prepare(args)
+    except FwUavError as exc:
+        sys.stderr.write(f"{PROG}: error: {exc}\n")
+        return EXIT_USAGE
+    try:
+        with _stop_on_signals(session):
+            outcome = session.run()
+    except NoHeartbeat as exc:
+        sys.stderr.write(f"{PROG}: error: {exc}\n")
+        return EXIT_NO_HEARTBEAT
+    except OffboardRefused as exc:
+        sys.stderr.write(f"{PROG}: error: {exc}\n")
+        return EXIT_NO_OFFBOARD
+    except Interrupted as exc:
+        sys.stderr.write(f"{PROG}: {exc}\n")
+        return EXIT_INTERRUPTED
+    finally:
+        link.close()
+    report = build_report(outcome, args.controller, args.trajectory, args.setpoint)
+    if args.report is not None:
+        write_report(report, args.report)
+    print(report.summary())
+    return EXIT_OK if outcome.clean else EXIT_CUT_SHORT
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,449 @@
+"""The MAVLink shell around the flight loop: a vehicle known only through its messages.
+
+    session = CompanionSession(link, controller, path, SessionConfig(...))
+    outcome = session.run()            # heartbeat -> streams -> OFFBOARD -> fly -> hand back
+
+Phases:
+1. wait for the autopilot's HEARTBEAT (NoHeartbeat after `timeout_s`); the telemetry
+   decoder locks onto that vehicle and setpoints are addressed to it;
+2. ask for LOCAL_POSITION_NED, ATTITUDE and VFR_HUD at `telemetry_rate_hz` (100 Hz:
+   the controller steps every 10 ms of vehicle time, as in the in-process flight);
+3. stream a hold setpoint (the current course, airspeed and altitude; in attitude mode
+   the current attitude at trim thrust) on every position sample, and after
+   `offboard_stream_s` of vehicle time ask for OFFBOARD, again until accepted
+   (OffboardRefused after `timeout_s`); the command waits for its ACK on a side thread
+   so that the stream never pauses;
+4. fly: the first position sample after the ACK anchors the trajectory (position,
+   course, vehicle time); then every new sample goes through the one FlightLoop, and
+   with `setpoint="attitude"` through the AttitudeLoop, and out as a setpoint. The
+   flight ends after `duration_s` of vehicle time, on `stop()` (signals), on telemetry
+   silence longer than `timeout_s`, when the vehicle leaves OFFBOARD, or on divergence;
+5. hand back: ask for `handback_mode` (AUTO_LOITER) until accepted or `timeout_s`.
+
+The hot path (one position sample -> one setpoint) does no logging, sorting or
+allocation beyond the command itself. Latency is measured on the wall clock from the
+decode of the position sample to the return of link.send. Observers: callables
+appended to `on_message` (every received message), `on_sample` (state, command,
+tracking sample, latency in us, after the setpoint left) and `on_status` (each vehicle
+HEARTBEAT) - the Zenoh relay hooks in there.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import re
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from companion.attitude_loop import AttitudeLoop
+from companion.controllers.base import Controller, measured_airspeed
+from companion.flight_loop import FlightLoop, FlightResult, TrackingSample, result_of
+from companion.trajectories import SegmentPath
+from mavlink_bridge.commands import CommandResult, set_mode
+from mavlink_bridge.errors import ConfigError, FwUavError
+from mavlink_bridge.link import Link, Target
+from mavlink_bridge.messages import Message
+from mavlink_bridge.setpoints import SetpointRejected, encode_attitude, encode_guidance
+from mavlink_bridge.telemetry import TelemetryDecoder, VehicleStatus, request_streams
+from mavlink_bridge.vocabulary import AttitudeCommand, Command, GuidanceCommand, VehicleState
+
+SETPOINT_MODES = ("velocity", "attitude")
+STREAMED_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE", "VFR_HUD")
+"""Asked for at the control rate: position ticks the loop, attitude and airspeed feed it."""
+GAP_FACTOR = 1.5
+"""A sample later than this many expected periods after the previous one counts missed."""
+OTHER_MODE_BEATS = 2
+"""Consecutive HEARTBEATs in another mode that end the flight: one alone may be a beat
+packed just before the mode changed and sent just after."""
+HOLD_RATE_HZ = 20.0
+"""Rate (vehicle time) of the hold setpoints before OFFBOARD; PX4 asks for >= 2 Hz."""
+_POLL_S = 0.05
+_MORE = re.compile(r"\(\+(\d+) more\)")
+_OFFBOARD_RETRY_S = 0.25
+
+
+class NoHeartbeat(FwUavError):  # noqa: N818 - reads as the event
+    """No autopilot HEARTBEAT arrived within the timeout."""
+
+
+class OffboardRefused(FwUavError):  # noqa: N818
+    """The autopilot did not accept OFFBOARD (or sent no telemetry) within the timeout."""
+
+
+class Interrupted(FwUavError):  # noqa: N818
+    """stop() was called before control started."""
+
+
+@dataclass(frozen=True, slots=True)
+class SessionConfig:
+    """How the companion talks to the autopilot; times in wall seconds unless `vehicle`."""
+
+    setpoint: str = "velocity"
+    duration_s: float = 160.0
+    """Flight length in vehicle time from the anchor sample."""
+    timeout_s: float = 10.0
+    """Wall-clock bound of each wait: heartbeat, OFFBOARD, telemetry silence, hand-back."""
+    telemetry_rate_hz: float = 100.0
+    offboard_stream_s: float = 1.2
+    """Vehicle time of setpoint stream before asking for OFFBOARD (PX4 wants > 1 s)."""
+    handback_mode: str = "AUTO_LOITER"
+    status_line: bool = False
+    """Refresh a one-line status on stderr (the CLI sets it when stderr is a terminal)."""
+
+    def __post_init__(self) -> None:
+        if self.setpoint not in SETPOINT_MODES:
+            raise ConfigError(f"--setpoint: {self.setpoint!r} is not one of "
+                              f"{', '.join(SETPOINT_MODES)}")
+        for name in ("duration_s", "timeout_s", "telemetry_rate_hz"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ConfigError(f"{name}: must be a number > 0, got {value!r}")
+        if not 0.0 <= self.offboard_stream_s <= 60.0:
+            raise ConfigError(f"offboard_stream_s: must be in [0, 60], got "
+                              f"{self.offboard_stream_s!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class SessionOutcome:
+    """What a flight measured, beyond the flight loop's own scores."""
+
+    result: FlightResult
+    end_reason: str
+    """duration | stopped | telemetry lost | left OFFBOARD (<mode>) | diverged"""
+    handback: str
+    """The hand-back command's result: ACCEPTED, DENIED, TIMEOUT, ..."""
+    latencies_us: tuple[float, ...]
+    missed_steps: int
+    skipped_samples: int
+    rejected_setpoints: int
+    reject_reasons: tuple[str, ...]
+    anchor: VehicleState
+    target: Target
+
+    @property
+    def clean(self) -> bool:
+        """Flown to the end (or stopped on request) and handed back."""
+        return self.end_reason in ("duration", "stopped") and self.handback == "ACCEPTED"
+
+
+SampleObserver = Callable[[VehicleState, Command, TrackingSample, float], None]
+
+
+class CompanionSession:
+    """One flight of `controller` along `path` over `link` (see the module docstring)."""
+
+    def __init__(self, link: Link, controller: Controller, path: SegmentPath,
+                 config: SessionConfig, attitude_loop: AttitudeLoop | None = None) -> None:
+        self.link, self.controller, self.path, self.config = link, controller, path, config
+        if config.setpoint == "attitude" and attitude_loop is None:
+            attitude_loop = AttitudeLoop()
+        self.attitude_loop = attitude_loop if config.setpoint == "attitude" else None
+        self.decoder = TelemetryDecoder()
+        self.target = Target()
+        self.loop: FlightLoop | None = None
+        self.status: VehicleStatus | None = None
+        self.on_message: list[Callable[[Message], None]] = []
+        self.on_sample: list[SampleObserver] = []
+        self.on_status: list[Callable[[VehicleStatus], None]] = []
+        self._stop = threading.Event()
+        self._t_rx = 0.0
+        self._polled_skips = 0
+        self._other_mode_beats = 0
+        self._rejected_vehicle = 0
+        self._rejected_local = 0
+        self._reasons: list[str] = []
+        self._texts = _StatusTexts()
+        self._period_s = 1.0 / config.telemetry_rate_hz
+
+    def stop(self) -> None:
+        """End the flight at the next sample (safe from a signal handler or a thread)."""
+        self._stop.set()
+
+    # -- receiving -------------------------------------------------------------------
+    def _poll(self, timeout_s: float) -> VehicleState | None:
+        """The newest position sample that arrives within timeout_s (None: none came).
+
+        Older samples of the same batch are skipped (counted); other messages go to the
+        decoder and the observers on the way.
+        """
+        deadline = time.monotonic() + timeout_s
+        newest = None
+        skipped = 0
+        while newest is None:
+            msgs = self.link.drain()
+            if not msgs:
+                left = deadline - time.monotonic()
+                msg = self.link.recv(timeout_s=min(left, _POLL_S)) if left > 0 else None
+                if msg is None:
+                    if left <= 0 or self._stop.is_set():
+                        return None
+                    continue
+                msgs = [msg]
+            for msg in msgs:
+                state = self._take(msg)
+                if state is not None:
+                    self._t_rx = time.perf_counter()
+                    skipped += newest is not None
+                    newest = state
+        self._polled_skips = skipped
+        return newest
+
+    def _take(self, msg: Message) -> VehicleState | None:
+        for observe in self.on_message:
+            observe(msg)
+        state = self.decoder.update(msg)
+        if state is None:
+            kind = msg.get_type()
+            if kind == "HEARTBEAT":
+                self._heartbeat()
+            elif kind == "STATUSTEXT":
+                self._statustext(msg)
+        return state
+
+    def _heartbeat(self) -> None:
+        status = self.decoder.status()
+        if status is None:
+            return
+        self.status = status
+        self._other_mode_beats = 0 if status.mode == "OFFBOARD" else self._other_mode_beats + 1
+        for observe in self.on_status:
+            observe(status)
+
+    def _statustext(self, msg: Message) -> None:
+        if self.decoder.system_id is not None and msg.get_srcSystem() != self.decoder.system_id:
+            return
+        text = self._texts.add(msg)
+        if text is not None and "rejected" in text.lower():
+            more = _MORE.search(text)  # a rate-limited report: "... (+N more)"
+            self._rejected_vehicle += 1 + (int(more.group(1)) if more else 0)
+            if len(self._reasons) < 10:
+                self._reasons.append(text)
+
+    # -- phases ----------------------------------------------------------------------
+    def run(self) -> SessionOutcome:
+        """Fly the whole session; raises NoHeartbeat, OffboardRefused or Interrupted."""
+        self._wait_heartbeat()
+        self._request_streams()
+        state = self._engage_offboard()
+        return self._fly(state)
+
+    def _wait_heartbeat(self) -> None:
+        deadline = time.monotonic() + self.config.timeout_s
+        while self.status is None:
+            if self._stop.is_set():
+                raise Interrupted("stopped while waiting for the autopilot's heartbeat")
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise NoHeartbeat(f"no autopilot heartbeat on {', '.join(self.link.urls)} "
+                                  f"within {self.config.timeout_s:g} s")
+            self._poll(min(left, _POLL_S))
+        self.target = Target(self.status.system_id, self.status.component_id)
+
+    def _request_streams(self) -> None:
+        rates = dict.fromkeys(STREAMED_MESSAGES, self.config.telemetry_rate_hz)
+        self.stream_results: dict[str, CommandResult] = request_streams(
+            self.link, rates, target=self.target)
+
+    def _engage_offboard(self) -> VehicleState:
+        """Stream hold setpoints and ask for OFFBOARD until accepted; the anchor sample."""
+        cfg = self.config
+        deadline = time.monotonic() + cfg.timeout_s
+        first_s: float | None = None
+        request: _Background | None = None
+        last = "no telemetry"
+        next_try = next_hold_s = 0.0
+        while True:
+            if self._stop.is_set():
+                raise Interrupted("stopped before OFFBOARD was accepted")
+            state = self._poll(max(deadline - time.monotonic(), 0.0))
+            if state is None:
+                raise OffboardRefused(f"OFFBOARD not accepted within {cfg.timeout_s:g} s "
+                                      f"({last})")
+            if request is not None and request.done:
+                if request.result.accepted:
+                    return self._poll(cfg.timeout_s) or state
+                last, request = f"last answer {request.result.name}", None
+                next_try = time.monotonic() + _OFFBOARD_RETRY_S
+            if state.time_s >= next_hold_s:  # a hold stream at HOLD_RATE_HZ suffices
+                self._send(self._hold(state))
+                next_hold_s = state.time_s + 1.0 / HOLD_RATE_HZ - 1e-6
+            first_s = state.time_s if first_s is None else first_s
+            streamed = state.time_s - first_s >= cfg.offboard_stream_s
+            if request is None and streamed and time.monotonic() >= next_try:
+                armed = self.status.armed if self.status is not None else True
+                request = _Background(lambda a=armed: set_mode(
+                    self.link, self.target, "OFFBOARD", armed=a))
+
+    def _hold(self, state: VehicleState) -> Command:
+        """Keep doing what the vehicle does: its course, airspeed, altitude (or attitude)."""
+        if self.attitude_loop is not None:
+            return AttitudeCommand(state.roll_rad, state.pitch_rad, state.yaw_rad,
+                                   self.attitude_loop.gains.trim_thrust)
+        return GuidanceCommand(measured_airspeed(state), state.course_rad, state.altitude_m)
+
+    def _send(self, command: Command) -> bool:
+        """Encode and send; a command the encoder refuses is counted, never sent."""
+        try:
+            if type(command) is GuidanceCommand:
+                msg = encode_guidance(command, self.target, time_boot_ms=self.link.time_boot_ms())
+            else:
+                msg = encode_attitude(command, self.target,  # type: ignore[arg-type]
+                                      time_boot_ms=self.link.time_boot_ms())
+        except SetpointRejected as exc:
+            self._rejected_local += 1
+            if len(self._reasons) < 10:
+                self._reasons.append(f"not sent: {exc.reason}")
+            return False
+        self.link.send(msg)
+        return True
+
+    def _fly(self, anchor: VehicleState) -> SessionOutcome:
+        cfg = self.config
+        path = self.path.anchored(anchor.north_m, anchor.east_m, anchor.course_rad,
+                                  anchor.time_s)
+        loop = self.loop = FlightLoop(self.controller, path)
+        if self.attitude_loop is not None:
+            self.attitude_loop.reset()
+        self._offboard_seen = False
+        gc.collect()
+        gc.freeze()  # what exists now is never scanned again: shorter collections in flight
+        latencies: list[float] = []
+        missed, skipped, last_t = 0, 0, anchor.time_s - self._period_s
+        end_s = anchor.time_s + cfg.duration_s - 0.5 * self._period_s
+        status = _StatusLine(cfg.status_line)
+        t_wall0 = time.perf_counter()
+        state: VehicleState | None = anchor
+        reason = "duration"
+        self._polled_skips = 0  # the anchor's: before control
+        while state is not None and state.time_s < end_s:
+            skipped += self._polled_skips
+            command = loop.on_state(state)
+            out = self.attitude_loop.update(state, command) if self.attitude_loop else command
+            self._send(out)
+            latency_us = (time.perf_counter() - self._t_rx) * 1e6
+            latencies.append(latency_us)
+            gap = state.time_s - last_t
+            if gap > GAP_FACTOR * self._period_s:
+                missed += max(1, round(gap / self._period_s) - 1)
+            last_t = state.time_s
+            for observe in self.on_sample:
+                observe(state, out, loop.last, latency_us)  # type: ignore[arg-type]
+            status.show(state.time_s - anchor.time_s, loop.last, latency_us, missed)
+            reason = self._why_stop(loop)
+            if reason:
+                break
+            state = self._poll(cfg.timeout_s)
+            reason = "telemetry lost" if state is None else "duration"
+        if reason == "duration":  # samples skipped just before the end were missed too
+            end_gap = anchor.time_s + cfg.duration_s - last_t
+            missed += max(0, round(end_gap / self._period_s) - 1)
+        status.close()
+        gc.unfreeze()
+        wall_s = time.perf_counter() - t_wall0
+        sim_s = (self.decoder.state.time_s if self.decoder.state else anchor.time_s) - anchor.time_s
+        handback = self._hand_back()
+        return SessionOutcome(
+            result_of(loop, wall_s, sim_s), reason, handback, tuple(latencies), missed,
+            skipped, self._rejected_vehicle + self._rejected_local, tuple(self._reasons),
+            anchor, self.target)
+
+    def _why_stop(self, loop: FlightLoop) -> str:
+        """Why the flight must end after this sample ('' to go on)."""
+        if self._stop.is_set():
+            return "stopped"
+        if loop.diverged:
+            return "diverged"
+        status = self.status
+        if status is not None:
+            if status.mode == "OFFBOARD":
+                self._offboard_seen = True
+            elif self._offboard_seen and self._other_mode_beats >= OTHER_MODE_BEATS:
+                return f"left OFFBOARD ({status.mode})"
+        return ""
+
+    def _hand_back(self) -> str:
+        """Ask for the hand-back mode until accepted or the timeout; the last answer."""
+        deadline = time.monotonic() + self.config.timeout_s
+        result = "TIMEOUT"
+        while time.monotonic() < deadline:
+            armed = self.status.armed if self.status is not None else True
+            answer = set_mode(self.link, self.target, self.config.handback_mode, armed=armed,
+                              attempts=3, ack_timeout_s=0.3)
+            result = answer.name
+            if answer.accepted:
+                break
+            time.sleep(0.1)
+        return result
+
+
+class _Background:
+    """A blocking call on a daemon thread; `done` and `result` when it returns."""
+
+    def __init__(self, call: Callable[[], CommandResult]) -> None:
+        self.result = CommandResult(0, None, 0, 0.0)
+        self._call = call
+        self._thread = threading.Thread(target=self._run, name="companion-command", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        self.result = self._call()
+
+    @property
+    def done(self) -> bool:
+        return not self._thread.is_alive()
+
+
+class _StatusTexts:
+    """Reassembles STATUSTEXT chunks (MAVLink 2: same `id`, 50 characters each)."""
+
+    CHUNK = 50
+
+    def __init__(self) -> None:
+        self._parts: dict[int, list[str]] = {}
+
+    def add(self, msg: Message) -> str | None:
+        """The whole text once its last chunk is in (at once for an unchunked one)."""
+        text = str(msg.text).split("\x00", 1)[0]
+        chunk_id = int(getattr(msg, "id", 0) or 0)
+        if chunk_id == 0:
+            return text
+        if len(self._parts) > 16 and chunk_id not in self._parts:
+            self._parts.pop(next(iter(self._parts)))
+        parts = self._parts.setdefault(chunk_id, [])
+        parts.append(text)
+        if len(text) < self.CHUNK:
+            return "".join(self._parts.pop(chunk_id))
+        return None
+
+
+class _StatusLine:
+    """A '\\r'-refreshed line on stderr at most 4 times a second (if enabled)."""
+
+    def __init__(self, enabled: bool) -> None:
+        import sys
+
+        self.enabled, self._err = enabled, sys.stderr
+        self._next = 0.0
+        self._shown = False
+
+    def show(self, t_s: float, sample: TrackingSample | None, latency_us: float,
+             missed: int) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if now < self._next or sample is None:
+            return
+        self._next = now + 0.25
+        self._shown = True
+        self._err.write(f"\r t {t_s:7.1f} s  error {sample.error_m:7.2f} m  cross-track "
+                        f"{sample.xtrack_m:6.2f} m  latency {latency_us:6.0f} us  "
+                        f"missed {missed}  ")
+        self._err.flush()
+
+    def close(self) -> None:
+        if self._shown:
+            self._err.write("\n")
+            self._err.flush()

@@ -1,0 +1,128 @@
+"""fw-companion's flight report: the JSON file, and the summary printed at the end.
+
+Keys of the JSON (NaN is written as null):
+    controller, trajectory, setpoint   what flew (registry name, trajectory, mode)
+    sim_s                              vehicle time flown from the anchor sample (s)
+    rmse_m, xtrack_rmse_m, max_err_m   flight-loop scores (companion.flight_loop)
+    latency_us_median, latency_us_p99  position sample decoded -> setpoint sent (wall)
+    steps                              samples the controller stepped on
+    missed_steps                       samples lost or skipped: a gap of more than
+                                       1.5 expected periods counts the periods missing
+    rejected_setpoints                 vehicle STATUSTEXT "rejected" + ones not encoded
+plus: rmse_settled_m, compute_us_median/p99, wall_s, end_reason, handback,
+skipped_samples, reject_reasons, anchor (the vehicle state the trajectory started
+from), target (system, component).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from companion.mavlink_session import SessionOutcome
+from mavlink_bridge.errors import ConfigError
+
+
+def median_p99(values: Sequence[float]) -> tuple[float, float]:
+    """Median and 99th percentile (nearest rank) of the values; NaN for none."""
+    if not values:
+        return math.nan, math.nan
+    ordered = sorted(values)
+    n = len(ordered)
+    mid = n // 2
+    median = ordered[mid] if n % 2 else 0.5 * (ordered[mid - 1] + ordered[mid])
+    return median, ordered[min(n - 1, math.ceil(0.99 * n) - 1)]
+
+
+@dataclass(frozen=True, slots=True)
+class FlightReport:
+    """One fw-companion flight; `as_dict` is the JSON report."""
+
+    controller: str
+    trajectory: str
+    setpoint: str
+    sim_s: float
+    rmse_m: float
+    xtrack_rmse_m: float
+    max_err_m: float
+    latency_us_median: float
+    latency_us_p99: float
+    steps: int
+    missed_steps: int
+    rejected_setpoints: int
+    rmse_settled_m: float
+    compute_us_median: float
+    compute_us_p99: float
+    wall_s: float
+    end_reason: str
+    handback: str
+    skipped_samples: int
+    reject_reasons: tuple[str, ...]
+    anchor: dict[str, float]
+    target: tuple[int, int]
+
+    def as_dict(self) -> dict[str, Any]:
+        return _json_ready(asdict(self))
+
+    def summary(self) -> str:
+        """The lines printed when the flight ends."""
+        return (
+            f"{self.controller} on {self.trajectory} ({self.setpoint} setpoints): "
+            f"{self.sim_s:.1f} s of vehicle time in {self.wall_s:.1f} s, ended: "
+            f"{self.end_reason}, hand-back {self.handback}\n"
+            f"  position RMSE {self.rmse_m:.3f} m (after 20 s {self.rmse_settled_m:.3f} m), "
+            f"cross-track RMSE {self.xtrack_rmse_m:.3f} m, max error {self.max_err_m:.3f} m\n"
+            f"  latency median {self.latency_us_median:.0f} us, p99 "
+            f"{self.latency_us_p99:.0f} us; steps {self.steps}, missed {self.missed_steps}, "
+            f"rejected setpoints {self.rejected_setpoints}")
+
+
+def build_report(outcome: SessionOutcome, controller: str, trajectory: str,
+                 setpoint: str) -> FlightReport:
+    r = outcome.result
+    lat_median, lat_p99 = median_p99(outcome.latencies_us)
+    a = outcome.anchor
+    anchor = {"time_s": a.time_s, "north_m": a.north_m, "east_m": a.east_m,
+              "altitude_m": a.altitude_m, "course_rad": a.course_rad,
+              "groundspeed_mps": a.groundspeed_mps, "airspeed_mps": a.airspeed_mps,
+              "roll_rad": a.roll_rad, "pitch_rad": a.pitch_rad, "yaw_rad": a.yaw_rad}
+    return FlightReport(
+        controller=controller, trajectory=trajectory, setpoint=setpoint, sim_s=r.sim_s,
+        rmse_m=r.rmse_m, xtrack_rmse_m=r.xtrack_rmse_m, max_err_m=r.max_err_m,
+        latency_us_median=lat_median, latency_us_p99=lat_p99, steps=r.steps,
+        missed_steps=outcome.missed_steps, rejected_setpoints=outcome.rejected_setpoints,
+        rmse_settled_m=r.rmse_settled_m, compute_us_median=r.compute_us_median,
+        compute_us_p99=r.compute_us_p99, wall_s=r.wall_s, end_reason=outcome.end_reason,
+        handback=outcome.handback, skipped_samples=outcome.skipped_samples,
+        reject_reasons=outcome.reject_reasons, anchor=anchor,
+        target=(outcome.target.system_id, outcome.target.component_id))
+
+
+def _json_ready(value: Any) -> Any:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_ready(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_ready(v) for v in value]
+    return value
+
+
+def check_writable(path: str | os.PathLike[str], flag: str) -> None:
+    """Refuse at start a report path that could not be written at the end."""
+    folder = os.path.dirname(os.path.abspath(path)) or "."
+    if os.path.isdir(path) or not os.path.isdir(folder) or not os.access(folder, os.W_OK):
+        raise ConfigError(f"{flag} {os.fspath(path)!r}: cannot write there")
+
+
+def write_report(report: FlightReport, path: str | os.PathLike[str]) -> None:
+    """Write the JSON atomically (a partial file never replaces a good one)."""
+    tmp = f"{os.fspath(path)}.tmp"
+    with open(tmp, "w", encoding="utf-8") as f:
+        json.dump(report.as_dict(), f, indent=2, allow_nan=False)
+        f.write("\n")
+    os.replace(tmp, path)

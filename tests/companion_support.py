@@ -1,0 +1,286 @@
+"""Helpers of the fw-companion tests: a scripted PX4-like autopilot over real UDP, and
+the fw-sim / fw-companion subprocesses.
+
+ScriptedAutopilot is not the emulator: a point that flies the last guidance setpoint's
+velocity exactly (north at 25 m/s until OFFBOARD), stepped every 1/rate_hz of vehicle
+time and sent `speedup` times faster than real time. What it does wrong on purpose is scripted:
+refuse OFFBOARD, reject setpoints with a STATUSTEXT, drop position samples, go
+silent, or fall back to AUTO_LOITER at given vehicle times. It records what it got.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+
+from companion.attitude_loop import AttitudeLoop
+from companion.controllers.base import make_controller
+from companion.flight_loop import FlightLoop, FlightResult, InProcessVehicle, fly_in_process
+from companion.trajectories import load_trajectory
+from mavlink_bridge import ids, px4
+from mavlink_bridge.commands import command_ack
+from mavlink_bridge.identity import HeartbeatSpec
+from mavlink_bridge.link import Link
+from mavlink_bridge.setpoints import SetpointRejected, decode_setpoint
+from mavlink_bridge.telemetry import (
+    GeoOrigin,
+    attitude_message,
+    local_position_message,
+    vfr_hud_message,
+)
+from mavlink_bridge.vocabulary import AttitudeCommand, GuidanceCommand, VehicleState
+from sim_vehicle.firmware import Firmware
+from sim_vehicle.vehicle import SimVehicle
+
+
+def free_port(kind: int = socket.SOCK_DGRAM) -> int:
+    """A port nobody on 127.0.0.1 uses right now (bind port 0, read it, release it)."""
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class Script:
+    """What the double does; times are vehicle seconds since it started."""
+
+    rate_hz: float = 100.0
+    speedup: float = 20.0
+    offboard_stream_s: float = 1.0
+    """Setpoint stream needed before OFFBOARD is accepted (measured in vehicle time)."""
+    refuse_offboard: bool = False
+    reject_setpoints: int = 0
+    """Reject this many setpoints once in OFFBOARD, each with a STATUSTEXT."""
+    drop_samples: tuple[float, int] | None = None
+    """(t, n): skip sending n position samples from t s after OFFBOARD on."""
+    silent_after_offboard_s: float | None = None
+    loiter_after_offboard_s: float | None = None
+
+
+@dataclass
+class Record:
+    mode_requests: list[str] = field(default_factory=list)
+    setpoints: int = 0
+    rejected: int = 0
+    interval_requests: dict[int, float] = field(default_factory=dict)
+    offboard_at_s: float | None = None
+
+
+class ScriptedAutopilot:
+    """Sends to udpout:127.0.0.1:<companion_port>; run in a thread until stop()."""
+
+    def __init__(self, companion_port: int, script: Script | None = None) -> None:
+        self.script = script or Script()
+        self.record = Record()
+        self.mode = "AUTO_LOITER"
+        self.link = Link.open(f"udpout:127.0.0.1:{companion_port}", source_system=1,
+                              source_component=1, heartbeat=self._heartbeat())
+        self.t = 0.0
+        self.n, self.e, self.alt = 0.0, 0.0, 120.0
+        self.vn, self.ve = 25.0, 0.0
+        self._stream_since: float | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _heartbeat(self) -> HeartbeatSpec:
+        hb = px4.vehicle_heartbeat(self.mode, True)
+        return HeartbeatSpec(hb.mav_type, hb.autopilot, hb.base_mode, hb.custom_mode,
+                             hb.system_status, period_s=0.05)
+
+    def _set_mode(self, mode: str) -> None:
+        self.mode = mode
+        spec = self._heartbeat()
+        self.link.set_heartbeat(spec)
+        self.link.send(ids.dialect.MAVLink_heartbeat_message(
+            spec.mav_type, spec.autopilot, spec.base_mode, spec.custom_mode,
+            spec.system_status, 3))
+        if mode == "OFFBOARD":
+            self.record.offboard_at_s = self.t
+
+    def _run(self) -> None:
+        s = self.script
+        dt = 1.0 / s.rate_hz
+        start = time.monotonic()
+        k = 0
+        while not self._stop.is_set():
+            k += 1
+            delay = start + k * dt / s.speedup - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            for msg in self.link.drain():
+                self._handle(msg)
+            self.t = k * dt
+            self.n += self.vn * dt
+            self.e += self.ve * dt
+            self._script_events()
+            if self._sends_now():
+                self._send_state()
+
+    def _script_events(self) -> None:
+        s, t0 = self.script, self.record.offboard_at_s
+        if t0 is None or self.mode != "OFFBOARD":
+            return
+        if s.loiter_after_offboard_s is not None and self.t - t0 >= s.loiter_after_offboard_s:
+            self._set_mode("AUTO_LOITER")
+
+    def _sends_now(self) -> bool:
+        s, t0 = self.script, self.record.offboard_at_s
+        if s.silent_after_offboard_s is not None and t0 is not None and (
+                self.t - t0 >= s.silent_after_offboard_s):
+            return False
+        if s.drop_samples is not None and t0 is not None:
+            at, n = s.drop_samples
+            if at <= self.t - t0 < at + (n - 0.5) / s.rate_hz:
+                return False
+        return True
+
+    def _send_state(self) -> None:
+        state = VehicleState(self.t, self.n, self.e, -self.alt, self.vn, self.ve, 0.0, 0.0,
+                             0.05, math.atan2(self.ve, self.vn),
+                             airspeed_mps=math.hypot(self.vn, self.ve))
+        self.link.send(attitude_message(state))
+        self.link.send(vfr_hud_message(state, GeoOrigin(), 0.33))
+        self.link.send(local_position_message(state))
+
+    def _handle(self, msg: object) -> None:
+        kind = msg.get_type()  # type: ignore[attr-defined]
+        if kind == "COMMAND_LONG":
+            self._command(msg)
+        elif kind in ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET"):
+            self._setpoint(msg)
+
+    def _command(self, msg: object) -> None:
+        m = msg  # type: ignore[assignment]
+        if m.command == ids.MAV_CMD_SET_MESSAGE_INTERVAL:  # type: ignore[attr-defined]
+            self.record.interval_requests[int(m.param1)] = m.param2  # type: ignore[attr-defined]
+            command_ack(self.link, m, ids.MAV_RESULT_ACCEPTED)
+            return
+        if m.command != ids.MAV_CMD_DO_SET_MODE:  # type: ignore[attr-defined]
+            command_ack(self.link, m, ids.MAV_RESULT_UNSUPPORTED)
+            return
+        mode = px4.mode_from_set_mode(m.param1, m.param2, m.param3)  # type: ignore[attr-defined]
+        self.record.mode_requests.append(mode)
+        streamed = self._stream_since is not None and (
+            self.t - self._stream_since > self.script.offboard_stream_s)
+        if mode == "OFFBOARD" and (self.script.refuse_offboard or not streamed):
+            command_ack(self.link, m, ids.MAV_RESULT_TEMPORARILY_REJECTED)
+            return
+        self._set_mode(mode)
+        command_ack(self.link, m, ids.MAV_RESULT_ACCEPTED)
+
+    def _setpoint(self, msg: object) -> None:
+        self.record.setpoints += 1
+        if self._stream_since is None:
+            self._stream_since = self.t
+        try:
+            cmd = decode_setpoint(msg)
+        except SetpointRejected:
+            return
+        if self.mode != "OFFBOARD":
+            return
+        if self.record.rejected < self.script.reject_setpoints:
+            self.record.rejected += 1
+            text = f"setpoint rejected: test {self.record.rejected}"
+            self.link.send(ids.dialect.MAVLink_statustext_message(
+                ids.MAV_SEVERITY_WARNING, text.encode()))
+            return
+        if isinstance(cmd, GuidanceCommand):
+            self.vn = cmd.airspeed_mps * math.cos(cmd.course_rad)
+            self.ve = cmd.airspeed_mps * math.sin(cmd.course_rad)
+            self.alt = cmd.altitude_m
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.link.close()
+
+
+def run_companion(*args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess[str]:
+    """fw-companion as a subprocess (the module, with this interpreter)."""
+    return subprocess.run([sys.executable, "-m", "companion.cli", *args], capture_output=True,
+                          text=True, timeout=timeout_s, check=False)
+
+
+def start_companion(*args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-m", "companion.cli", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def stop_process(proc: subprocess.Popen[str]) -> None:
+    """Kill a child that is still running, and reap it."""
+    if proc.poll() is None:
+        proc.kill()
+    proc.communicate(timeout=10)
+
+
+def start_fw_sim(companion_port: int, speedup: float = 20.0,
+                 *extra: str) -> subprocess.Popen[str]:
+    """fw-sim sending to udpout 127.0.0.1:companion_port, on a free TCP port."""
+    tcp = free_port(socket.SOCK_STREAM)
+    return subprocess.Popen(
+        [sys.executable, "-m", "sim_vehicle.cli", "--out", f"udpout:127.0.0.1:{companion_port}",
+         "--tcp", f"127.0.0.1:{tcp}", "--speedup", f"{speedup:g}", *extra],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def stop_gently(proc: subprocess.Popen[str]) -> tuple[str, str]:
+    """SIGINT (a clean stop with a summary), then kill if it lingers; its output."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            return proc.communicate(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    return proc.communicate(timeout=10)
+
+
+class AttitudeFlown:
+    """An in-process vehicle flown through its attitude interface by the AttitudeLoop:
+    guidance in, AttitudeLoop.update(last state, guidance) to the vehicle."""
+
+    def __init__(self, vehicle: InProcessVehicle, loop: AttitudeLoop) -> None:
+        self.vehicle, self.loop, self.dt = vehicle, loop, vehicle.dt
+
+    def reset(self) -> VehicleState:
+        self.loop.reset()
+        self.state = self.vehicle.reset()
+        return self.state
+
+    def step(self, command: GuidanceCommand) -> VehicleState:
+        self.state = self.vehicle.step(self.loop.update(self.state, command))
+        return self.state
+
+
+class Resumed:
+    """The emulator's firmware after loitering from Table II to `time_s`; from then on
+    flown directly (as OFFBOARD passes setpoints through to the inner loop)."""
+
+    def __init__(self, time_s: float) -> None:
+        self.firmware = Firmware(SimVehicle())
+        self.dt = self.firmware.vehicle.dt
+        while self.firmware.state.time_s < time_s - 1e-6:
+            self.firmware.step()
+
+    def reset(self) -> VehicleState:
+        return self.firmware.state
+
+    def step(self, command: GuidanceCommand | AttitudeCommand) -> VehicleState:
+        return self.firmware.vehicle.step(command)
+
+
+def fly_like_report(report: dict, *, attitude: bool = False) -> FlightResult:
+    """The report's scenario in-process: same controller, trajectory, anchor and length."""
+    vehicle = Resumed(report["anchor"]["time_s"])
+    s = vehicle.reset()
+    path = load_trajectory(report["trajectory"]).anchored(s.north_m, s.east_m, s.course_rad,
+                                                          s.time_s)
+    loop = FlightLoop(make_controller(report["controller"]), path)
+    flown = AttitudeFlown(vehicle, AttitudeLoop()) if attitude else vehicle
+    return fly_in_process(flown, loop, report["sim_s"])

@@ -1,0 +1,192 @@
+"""fw-companion as a real subprocess against a scripted autopilot over real UDP.
+
+The scripted autopilot (tests/companion_support.py) refuses, rejects, drops and goes
+silent on cue, so every exit status and counter of the report is seen to work.
+The flights against the emulator itself are in test_companion_e2e.py.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import pytest
+
+from companion import cli
+from mavlink_bridge import ids
+from tests.companion_support import (
+    Script,
+    ScriptedAutopilot,
+    free_port,
+    run_companion,
+    start_companion,
+    stop_process,
+)
+
+REQUIRED_KEYS = {"controller", "trajectory", "setpoint", "sim_s", "rmse_m", "xtrack_rmse_m",
+                 "max_err_m", "latency_us_median", "latency_us_p99", "steps", "missed_steps",
+                 "rejected_setpoints"}
+
+
+@pytest.fixture
+def autopilot(request):
+    """A ScriptedAutopilot (its Script given by indirect parametrisation) and its port."""
+    script = getattr(request, "param", Script())
+    port = free_port()
+    ap = ScriptedAutopilot(port, script)
+    try:
+        yield ap, port
+    finally:
+        ap.stop()
+
+
+def _fly(port: int, tmp_path, *args: str) -> tuple[int, dict, str]:
+    report = tmp_path / "report.json"
+    r = run_companion("--connect", f"udpin:127.0.0.1:{port}", "--report", str(report),
+                      "--timeout", "3", *args)
+    data = json.loads(report.read_text()) if report.exists() else {}
+    return r.returncode, data, r.stderr
+
+
+@pytest.mark.parametrize("autopilot", [Script(offboard_stream_s=2.0)], indirect=True)
+def test_flight_retries_offboard_then_flies_and_hands_back(autopilot, tmp_path) -> None:
+    ap, port = autopilot
+    rc, rep, err = _fly(port, tmp_path, "--duration", "10")
+    assert rc == 0, err
+    assert set(rep) >= REQUIRED_KEYS
+    # asked at 1.2 s of stream, refused (the double wants 2 s), asked again, accepted
+    modes = ap.record.mode_requests
+    assert modes.count("OFFBOARD") >= 2 and modes[-1] == "AUTO_LOITER", modes
+    assert rep["end_reason"] == "duration" and rep["handback"] == "ACCEPTED"
+    period_us = 1e6 / 100.0
+    assert ap.record.interval_requests == {
+        ids.MSG_ID_LOCAL_POSITION_NED: period_us, ids.MSG_ID_ATTITUDE: period_us,
+        ids.MSG_ID_VFR_HUD: period_us}
+    assert rep["sim_s"] == pytest.approx(10.0, abs=0.05)
+    # every 10 ms period of the flight is either a controller step or counted missed
+    assert rep["steps"] + rep["missed_steps"] == 1000
+    assert rep["anchor"]["course_rad"] == pytest.approx(0.0, abs=1e-6)  # flying north
+    assert rep["rmse_m"] < 5.0 and rep["rejected_setpoints"] == 0
+
+
+@pytest.mark.parametrize("autopilot", [Script(reject_setpoints=7)], indirect=True)
+def test_rejected_setpoints_are_counted_with_reasons(autopilot, tmp_path) -> None:
+    ap, port = autopilot
+    rc, rep, err = _fly(port, tmp_path, "--duration", "4")
+    assert rc == 0, err
+    assert ap.record.rejected == 7
+    assert rep["rejected_setpoints"] == 7
+    assert rep["reject_reasons"][0] == "setpoint rejected: test 1"
+
+
+@pytest.mark.parametrize("autopilot", [Script(drop_samples=(2.0, 5))], indirect=True)
+def test_lost_position_samples_count_as_missed_steps(autopilot, tmp_path) -> None:
+    _, port = autopilot
+    rc, rep, err = _fly(port, tmp_path, "--duration", "5")
+    assert rc == 0, err
+    # the 5 never sent, plus any the loop skipped to catch up (none on an idle machine)
+    assert rep["missed_steps"] >= 5
+    assert rep["steps"] + rep["missed_steps"] == 500
+
+
+@pytest.mark.parametrize("autopilot", [Script(silent_after_offboard_s=3.0)], indirect=True)
+def test_telemetry_loss_ends_the_flight_with_exit_5(autopilot, tmp_path) -> None:
+    _, port = autopilot
+    t0 = time.monotonic()
+    rc, rep, err = _fly(port, tmp_path, "--duration", "100")
+    assert rc == cli.EXIT_CUT_SHORT, err
+    assert rep["end_reason"] == "telemetry lost"
+    assert rep["sim_s"] == pytest.approx(3.0, abs=0.1)  # from the anchor, just after the switch
+    assert time.monotonic() - t0 < 15.0  # --timeout 3 bounds the silence and the hand-back
+
+
+@pytest.mark.parametrize("autopilot", [Script(loiter_after_offboard_s=3.0)], indirect=True)
+def test_vehicle_leaving_offboard_ends_the_flight_with_exit_5(autopilot, tmp_path) -> None:
+    _, port = autopilot
+    rc, rep, err = _fly(port, tmp_path, "--duration", "100")
+    assert rc == cli.EXIT_CUT_SHORT, err
+    assert rep["end_reason"] == "left OFFBOARD (AUTO_LOITER)"
+    # from the anchor (a step or two after the switch) to the second AUTO_LOITER beat
+    # (the link beats every 50 ms wall = 1 s of vehicle time)
+    assert 2.85 <= rep["sim_s"] < 4.6
+
+
+@pytest.mark.parametrize("autopilot", [Script(refuse_offboard=True)], indirect=True)
+def test_offboard_refused_exits_4_within_the_timeout(autopilot, tmp_path) -> None:
+    ap, port = autopilot
+    t0 = time.monotonic()
+    rc, rep, err = _fly(port, tmp_path, "--duration", "10")
+    elapsed = time.monotonic() - t0
+    assert rc == cli.EXIT_NO_OFFBOARD
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "OFFBOARD not accepted within 3 s" in lines[0], err
+    assert "TEMPORARILY_REJECTED" in lines[0]
+    assert ap.record.mode_requests.count("OFFBOARD") >= 3  # retried
+    assert rep == {} and elapsed < 3.0 + 6.0
+
+
+def test_sigterm_ends_the_flight_hands_back_and_reports(autopilot, tmp_path) -> None:
+    ap, port = autopilot
+    report = tmp_path / "r.json"
+    proc = start_companion("--connect", f"udpin:127.0.0.1:{port}", "--duration", "1000",
+                           "--report", str(report), "--timeout", "3")
+    try:
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline:
+            t0 = ap.record.offboard_at_s
+            if t0 is not None and ap.t - t0 > 2.0:
+                break
+            time.sleep(0.02)
+        proc.terminate()
+        out, err = proc.communicate(timeout=15)
+    finally:
+        stop_process(proc)
+    assert proc.returncode == 0, err
+    rep = json.loads(report.read_text())
+    assert rep["end_reason"] == "stopped" and rep["handback"] == "ACCEPTED"
+    assert 2.0 <= rep["sim_s"] < 20.0
+    assert ap.record.mode_requests[-1] == "AUTO_LOITER"
+    assert "position RMSE" in out
+
+
+def test_no_heartbeat_exits_3_after_the_timeout() -> None:
+    port = free_port()
+    t0 = time.monotonic()
+    r = run_companion("--connect", f"udpin:127.0.0.1:{port}", "--timeout", "1")
+    elapsed = time.monotonic() - t0
+    assert r.returncode == cli.EXIT_NO_HEARTBEAT
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "no autopilot heartbeat" in lines[0] and "1 s" in lines[0]
+    assert 1.0 <= elapsed < 6.0
+
+
+def test_bad_connection_string_exits_2_naming_it() -> None:
+    r = run_companion("--connect", "udpout:127.0.0.1:notaport", "--timeout", "1")
+    assert r.returncode == cli.EXIT_USAGE
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--connect" in lines[0] and "notaport" in lines[0], r.stderr
+
+
+@pytest.mark.parametrize(("args", "needle"), [
+    (["--connect", "bogus:1:2"], "unknown scheme 'bogus'"),
+    (["--connect", "/dev/no-such-serial,57600"], "/dev/no-such-serial"),
+    (["--controller", "nope"], "--controller"),
+    (["--trajectory", "nope.toml"], "--trajectory"),
+    (["--setpoint", "thrust"], "--setpoint"),
+    (["--duration", "-1"], "--duration"),
+    (["--timeout", "nan"], "--timeout"),
+    (["--sysid", "300"], "--sysid"),
+    (["--report", "/no/such/dir/r.json"], "--report"),
+    (["--setpoint", "attitude", "--attitude-gains", "{bad}"], "course_kpp"),
+    (["--bogus"], "--bogus"),
+])
+def test_bad_options_exit_2_with_one_line(tmp_path, capsys, args: list[str],
+                                           needle: str) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("course_kpp = 1.0\n")
+    args = [a.format(bad=bad) for a in args]
+    with pytest.raises(SystemExit) as exc:
+        raise SystemExit(cli.main(["--connect", "udpin:127.0.0.1:0", *args]))
+    assert exc.value.code == cli.EXIT_USAGE
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], lines
