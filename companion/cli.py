@@ -165,6 +165,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.report is not None:
         write_report(report, args.report)
     print(report.summary())
+    refused = {n: r for n, r in outcome.streams.items() if r != "ACCEPTED"}
+    if refused:
+        sys.stderr.write(f"{PROG}: warning: stream rates not accepted: {refused}\n")
     return EXIT_OK if outcome.clean else EXIT_CUT_SHORT
 
 

@@ -6,8 +6,8 @@
 Phases:
 1. wait for the autopilot's HEARTBEAT (NoHeartbeat after `timeout_s`); the telemetry
    decoder locks onto that vehicle and setpoints are addressed to it;
-2. ask for LOCAL_POSITION_NED, ATTITUDE and VFR_HUD at `telemetry_rate_hz` (100 Hz:
-   the controller steps every 10 ms of vehicle time, as in the in-process flight);
+2. ask for LOCAL_POSITION_NED and ATTITUDE at `telemetry_rate_hz` (100 Hz: the
+   controller steps every 10 ms of vehicle time, as in the in-process flight);
 3. stream a hold setpoint (the current course, airspeed and altitude; in attitude mode
    the current attitude at trim thrust) on every position sample, and after
    `offboard_stream_s` of vehicle time ask for OFFBOARD, again until accepted
@@ -51,8 +51,10 @@ from mavlink_bridge.telemetry import TelemetryDecoder, VehicleStatus, request_st
 from mavlink_bridge.vocabulary import AttitudeCommand, Command, GuidanceCommand, VehicleState
 
 SETPOINT_MODES = ("velocity", "attitude")
-STREAMED_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE", "VFR_HUD")
-"""Asked for at the control rate: position ticks the loop, attitude and airspeed feed it."""
+STREAMED_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE")
+"""Asked for at the control rate: position ticks the loop, attitude completes the state.
+Airspeed (VFR_HUD) stays at the autopilot's own rate: every received message costs the
+link's I/O thread tens of microseconds, and airspeed changes slowly."""
 GAP_FACTOR = 1.5
 """A sample later than this many expected periods after the previous one counts missed."""
 OTHER_MODE_BEATS = 2
@@ -122,6 +124,8 @@ class SessionOutcome:
     reject_reasons: tuple[str, ...]
     anchor: VehicleState
     target: Target
+    streams: dict[str, str]
+    """The autopilot's answer to each stream-rate request (ACCEPTED, TIMEOUT, ...)."""
 
     @property
     def clean(self) -> bool:
@@ -157,6 +161,7 @@ class CompanionSession:
         self._reasons: list[str] = []
         self._texts = _StatusTexts()
         self._period_s = 1.0 / config.telemetry_rate_hz
+        self.stream_results: dict[str, CommandResult] = {}
 
     def stop(self) -> None:
         """End the flight at the next sample (safe from a signal handler or a thread)."""
@@ -244,8 +249,7 @@ class CompanionSession:
 
     def _request_streams(self) -> None:
         rates = dict.fromkeys(STREAMED_MESSAGES, self.config.telemetry_rate_hz)
-        self.stream_results: dict[str, CommandResult] = request_streams(
-            self.link, rates, target=self.target)
+        self.stream_results = request_streams(self.link, rates, target=self.target)
 
     def _engage_offboard(self) -> VehicleState:
         """Stream hold setpoints and ask for OFFBOARD until accepted; the anchor sample."""
@@ -305,50 +309,46 @@ class CompanionSession:
         path = self.path.anchored(anchor.north_m, anchor.east_m, anchor.course_rad,
                                   anchor.time_s)
         loop = self.loop = FlightLoop(self.controller, path)
-        if self.attitude_loop is not None:
-            self.attitude_loop.reset()
+        attitude = self.attitude_loop
+        if attitude is not None:
+            attitude.reset()
         self._offboard_seen = False
-        gc.collect()
-        gc.freeze()  # what exists now is never scanned again: shorter collections in flight
-        latencies: list[float] = []
-        missed, skipped, last_t = 0, 0, anchor.time_s - self._period_s
-        end_s = anchor.time_s + cfg.duration_s - 0.5 * self._period_s
+        tally = _Tally(anchor.time_s, self._period_s)
         status = _StatusLine(cfg.status_line)
-        t_wall0 = time.perf_counter()
+        end_s = anchor.time_s + cfg.duration_s - 0.5 * self._period_s
         state: VehicleState | None = anchor
         reason = "duration"
-        self._polled_skips = 0  # the anchor's: before control
+        self._polled_skips = 0  # the anchor's poll was before control
+        gc.collect()
+        gc.freeze()  # what exists now is never scanned again: shorter collections in flight
+        t_wall0 = time.perf_counter()
         while state is not None and state.time_s < end_s:
-            skipped += self._polled_skips
             command = loop.on_state(state)
-            out = self.attitude_loop.update(state, command) if self.attitude_loop else command
+            out = attitude.update(state, command) if attitude is not None else command
             self._send(out)
             latency_us = (time.perf_counter() - self._t_rx) * 1e6
-            latencies.append(latency_us)
-            gap = state.time_s - last_t
-            if gap > GAP_FACTOR * self._period_s:
-                missed += max(1, round(gap / self._period_s) - 1)
-            last_t = state.time_s
+            tally.add(state.time_s, latency_us, self._polled_skips)
             for observe in self.on_sample:
                 observe(state, out, loop.last, latency_us)  # type: ignore[arg-type]
-            status.show(state.time_s - anchor.time_s, loop.last, latency_us, missed)
+            status.show(state.time_s - anchor.time_s, loop.last, latency_us, tally.missed)
             reason = self._why_stop(loop)
             if reason:
                 break
             state = self._poll(cfg.timeout_s)
             reason = "telemetry lost" if state is None else "duration"
-        if reason == "duration":  # samples skipped just before the end were missed too
-            end_gap = anchor.time_s + cfg.duration_s - last_t
-            missed += max(0, round(end_gap / self._period_s) - 1)
-        status.close()
-        gc.unfreeze()
         wall_s = time.perf_counter() - t_wall0
-        sim_s = (self.decoder.state.time_s if self.decoder.state else anchor.time_s) - anchor.time_s
+        gc.unfreeze()
+        status.close()
+        if reason == "duration":
+            tally.end(anchor.time_s + cfg.duration_s)
+        last = self.decoder.state
+        sim_s = (last.time_s if last is not None else anchor.time_s) - anchor.time_s
         handback = self._hand_back()
         return SessionOutcome(
-            result_of(loop, wall_s, sim_s), reason, handback, tuple(latencies), missed,
-            skipped, self._rejected_vehicle + self._rejected_local, tuple(self._reasons),
-            anchor, self.target)
+            result_of(loop, wall_s, sim_s), reason, handback, tuple(tally.latencies_us),
+            tally.missed, tally.skipped, self._rejected_vehicle + self._rejected_local,
+            tuple(self._reasons), anchor, self.target,
+            {n: r.name for n, r in self.stream_results.items()})
 
     def _why_stop(self, loop: FlightLoop) -> str:
         """Why the flight must end after this sample ('' to go on)."""
@@ -377,6 +377,29 @@ class CompanionSession:
                 break
             time.sleep(0.1)
         return result
+
+
+class _Tally:
+    """Latencies and missed sample periods of one flight: appends and adds, no more."""
+
+    def __init__(self, anchor_s: float, period_s: float) -> None:
+        self.period_s = period_s
+        self.last_s = anchor_s - period_s
+        self.latencies_us: list[float] = []
+        self.missed = self.skipped = 0
+
+    def add(self, time_s: float, latency_us: float, skipped: int) -> None:
+        """One stepped sample; `skipped` older ones of its batch were not stepped."""
+        self.latencies_us.append(latency_us)
+        self.skipped += skipped
+        gap = time_s - self.last_s
+        if gap > GAP_FACTOR * self.period_s:
+            self.missed += max(1, round(gap / self.period_s) - 1)
+        self.last_s = time_s
+
+    def end(self, end_s: float) -> None:
+        """Periods between the last stepped sample and the end of the flight were missed."""
+        self.missed += max(0, round((end_s - self.last_s) / self.period_s) - 1)
 
 
 class _Background:

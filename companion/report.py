@@ -11,7 +11,7 @@ Keys of the JSON (NaN is written as null):
     rejected_setpoints                 vehicle STATUSTEXT "rejected" + ones not encoded
 plus: rmse_settled_m, compute_us_median/p99, wall_s, end_reason, handback,
 skipped_samples, reject_reasons, anchor (the vehicle state the trajectory started
-from), target (system, component).
+from), target (system, component), streams (the answer to each stream-rate request).
 """
 
 from __future__ import annotations
@@ -64,6 +64,7 @@ class FlightReport:
     reject_reasons: tuple[str, ...]
     anchor: dict[str, float]
     target: tuple[int, int]
+    streams: dict[str, str]
 
     def as_dict(self) -> dict[str, Any]:
         return _json_ready(asdict(self))
@@ -99,7 +100,8 @@ def build_report(outcome: SessionOutcome, controller: str, trajectory: str,
         compute_us_p99=r.compute_us_p99, wall_s=r.wall_s, end_reason=outcome.end_reason,
         handback=outcome.handback, skipped_samples=outcome.skipped_samples,
         reject_reasons=outcome.reject_reasons, anchor=anchor,
-        target=(outcome.target.system_id, outcome.target.component_id))
+        target=(outcome.target.system_id, outcome.target.component_id),
+        streams=dict(outcome.streams))
 
 
 def _json_ready(value: Any) -> Any:

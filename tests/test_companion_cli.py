@@ -58,10 +58,10 @@ def test_flight_retries_offboard_then_flies_and_hands_back(autopilot, tmp_path) 
     modes = ap.record.mode_requests
     assert modes.count("OFFBOARD") >= 2 and modes[-1] == "AUTO_LOITER", modes
     assert rep["end_reason"] == "duration" and rep["handback"] == "ACCEPTED"
+    assert rep["streams"] == dict.fromkeys(("LOCAL_POSITION_NED", "ATTITUDE"), "ACCEPTED")
     period_us = 1e6 / 100.0
     assert ap.record.interval_requests == {
-        ids.MSG_ID_LOCAL_POSITION_NED: period_us, ids.MSG_ID_ATTITUDE: period_us,
-        ids.MSG_ID_VFR_HUD: period_us}
+        ids.MSG_ID_LOCAL_POSITION_NED: period_us, ids.MSG_ID_ATTITUDE: period_us}
     assert rep["sim_s"] == pytest.approx(10.0, abs=0.05)
     # every 10 ms period of the flight is either a controller step or counted missed
     assert rep["steps"] + rep["missed_steps"] == 1000
@@ -144,7 +144,7 @@ def test_sigterm_ends_the_flight_hands_back_and_reports(autopilot, tmp_path) -> 
     assert proc.returncode == 0, err
     rep = json.loads(report.read_text())
     assert rep["end_reason"] == "stopped" and rep["handback"] == "ACCEPTED"
-    assert 2.0 <= rep["sim_s"] < 20.0
+    assert 1.8 <= rep["sim_s"] < 20.0  # from the anchor, a few steps after the switch
     assert ap.record.mode_requests[-1] == "AUTO_LOITER"
     assert "position RMSE" in out
 

@@ -23,7 +23,8 @@ def _outcome(latencies: tuple[float, ...]) -> SessionOutcome:
     anchor = VehicleState(66.83, -149.4, 136.1, -120.0, 3.0, -24.8, 0.0, 0.42, 0.08, -1.5,
                           airspeed_mps=25.0)
     return SessionOutcome(result, "duration", "ACCEPTED", latencies, 0, 0, 3,
-                          ("setpoint rejected: x",), anchor, Target(1, 1))
+                          ("setpoint rejected: x",), anchor, Target(1, 1),
+                          {"LOCAL_POSITION_NED": "ACCEPTED"})
 
 
 def test_median_and_p99_known_answers() -> None:
@@ -51,6 +52,7 @@ def test_report_json_has_the_documented_keys_and_no_nan(tmp_path) -> None:
     assert data["rmse_settled_m"] is None  # NaN -> null
     assert data["rejected_setpoints"] == 3 and data["steps"] == 16000
     assert data["anchor"]["time_s"] == 66.83
+    assert data["streams"] == {"LOCAL_POSITION_NED": "ACCEPTED"}
     assert data["anchor"]["course_rad"] == pytest.approx(math.atan2(-24.8, 3.0))
     assert not (tmp_path / "r.json.tmp").exists()
     assert "RMSE 0.500 m" in rep.summary() and "p99 2500 us" in rep.summary()
