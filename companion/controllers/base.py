@@ -1,0 +1,186 @@
+"""The one interface every trajectory controller has, the registry, and shared geometry.
+
+A controller is pure: `reset(state, reference)` then, every telemetry sample,
+`step(state, reference) -> GuidanceCommand`, where `reference` is the trajectory's
+`ReferencePoint` at `state.time_s`. No I/O, no wall clock, no randomness: time comes
+from `state.time_s`, so a flight replays bit-for-bit at any speed-up.
+
+Each controller runs its discrete-time law every `sample_period_s` of state time and
+holds its command in between (a zero-order hold, as on a companion computer whose
+outer loop runs slower than telemetry); dt is the state time since the last update,
+clamped to (0, limits.dt_max_s]. The vertical channel passes the reference altitude
+through. Every command leaves through the same limiter (airspeed range, airspeed and
+course rates), so all five controllers obey the same bounds.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from typing import ClassVar
+
+from companion.controllers.gains import Gains, LimitGains, load_gains
+from companion.trajectories import ReferencePoint
+from mavlink_bridge.errors import ConfigError
+from mavlink_bridge.vocabulary import GuidanceCommand, VehicleState, wrap_pi
+
+TWO_PI = 2.0 * math.pi
+
+
+class Controller(ABC):
+    """State and reference in, guidance command out."""
+
+    name: ClassVar[str] = ""
+
+    @abstractmethod
+    def reset(self, state: VehicleState, reference: ReferencePoint) -> None:
+        """Forget all history; the next step starts from `state`."""
+
+    @abstractmethod
+    def step(self, state: VehicleState, reference: ReferencePoint) -> GuidanceCommand:
+        """The command for this sample."""
+
+
+class SampledController(Controller):
+    """Zero-order hold, dt clamping and the shared output limiter.
+
+    Subclasses implement `_reset` and `_update(state, reference, dt) -> (airspeed,
+    course)`, with the course unwrapped (continuous); the limiter keeps it continuous.
+    """
+
+    def __init__(self, limits: LimitGains, sample_period_s: float) -> None:
+        if not 0.0 < sample_period_s <= limits.dt_max_s:
+            raise ConfigError(f"gains {self.name}.sample_period_s: must be in (0, "
+                              f"limits.dt_max_s = {limits.dt_max_s}], got {sample_period_s}")
+        self.limits = limits
+        self.sample_period_s = sample_period_s
+        self._t_last: float | None = None
+        self._airspeed = 0.0
+        self._course = 0.0
+        self.updates = 0
+
+    def reset(self, state: VehicleState, reference: ReferencePoint) -> None:
+        self._t_last = None
+        self._airspeed = _clamp(measured_airspeed(state), self.limits.airspeed_min_mps,
+                                self.limits.airspeed_max_mps)
+        self._course = state.course_rad if state.groundspeed_mps > 1.0 else reference.course_rad
+        self.updates = 0
+        self._reset(state, reference)
+
+    def step(self, state: VehicleState, reference: ReferencePoint) -> GuidanceCommand:
+        t = state.time_s
+        if self._t_last is None:
+            dt = self.sample_period_s
+        else:
+            elapsed = t - self._t_last
+            if 0.0 <= elapsed < self.sample_period_s - 1e-9:
+                return GuidanceCommand(self._airspeed, wrap_pi(self._course),
+                                       reference.altitude_m)
+            dt = min(max(elapsed, 1e-6), self.limits.dt_max_s)
+        self._t_last = t
+        airspeed, course = self._update(state, reference, dt)
+        self._airspeed, self._course = self._limit(airspeed, course, dt)
+        self.updates += 1
+        return GuidanceCommand(self._airspeed, wrap_pi(self._course), reference.altitude_m)
+
+    def _limit(self, airspeed: float, course: float, dt: float) -> tuple[float, float]:
+        lim = self.limits
+        dv = lim.airspeed_rate_max_mps2 * dt
+        airspeed = _clamp(airspeed, self._airspeed - dv, self._airspeed + dv)
+        airspeed = _clamp(airspeed, lim.airspeed_min_mps, lim.airspeed_max_mps)
+        dchi = lim.course_rate_max_radps * dt
+        course = self._course + _clamp(course - self._course, -dchi, dchi)
+        return airspeed, course
+
+    @property
+    def command_course_rad(self) -> float:
+        """The last commanded course, unwrapped (continuous across +-pi)."""
+        return self._course
+
+    @property
+    def command_airspeed_mps(self) -> float:
+        return self._airspeed
+
+    @abstractmethod
+    def _reset(self, state: VehicleState, reference: ReferencePoint) -> None: ...
+
+    @abstractmethod
+    def _update(self, state: VehicleState, reference: ReferencePoint,
+                dt: float) -> tuple[float, float]: ...
+
+
+# ---------------------------------------------------------------- shared geometry
+
+def _clamp(x: float, lo: float, hi: float) -> float:
+    return lo if x < lo else hi if x > hi else x
+
+
+clamp = _clamp
+
+
+def measured_airspeed(state: VehicleState) -> float:
+    """Airspeed if the autopilot reports it, else ground speed."""
+    v = state.airspeed_mps
+    return v if math.isfinite(v) and v > 0.0 else state.groundspeed_mps
+
+
+def unwrap_near(angle: float, near: float) -> float:
+    """`angle` plus the multiple of 2 pi that puts it nearest `near`."""
+    return near + wrap_pi(angle - near)
+
+
+def path_errors(state: VehicleState, ref: ReferencePoint) -> tuple[float, float]:
+    """Position error (reference minus vehicle) in the reference's path frame.
+
+    Along-track > 0: the reference is ahead; cross-track > 0: it is to the right.
+    """
+    dn, de = ref.north_m - state.north_m, ref.east_m - state.east_m
+    c, s = math.cos(ref.course_rad), math.sin(ref.course_rad)
+    return dn * c + de * s, -dn * s + de * c
+
+
+def path_error_rates(state: VehicleState, ref: ReferencePoint) -> tuple[float, float]:
+    """Rates of `path_errors` from the velocities (the frame's rotation neglected)."""
+    dvn, dve = ref.vn_mps - state.vn_mps, ref.ve_mps - state.ve_mps
+    c, s = math.cos(ref.course_rad), math.sin(ref.course_rad)
+    return dvn * c + dve * s, -dvn * s + dve * c
+
+
+# ---------------------------------------------------------------- registry
+
+Factory = Callable[[Gains], Controller]
+_REGISTRY: dict[str, Factory] = {}
+
+
+def register(name: str) -> Callable[[type[Controller]], type[Controller]]:
+    """Class decorator: make the controller available to `make_controller(name)`."""
+    def deco(cls: type[Controller]) -> type[Controller]:
+        cls.name = name
+        _REGISTRY[name] = cls  # type: ignore[assignment]
+        return cls
+    return deco
+
+
+NAMES = ("pid", "mfac", "mfpc-pd", "mfpc-l1", "mpc")
+
+
+def controller_names() -> tuple[str, ...]:
+    """Registered names: the paper's order first, then any others."""
+    _load_all()
+    return tuple(n for n in NAMES if n in _REGISTRY) + tuple(
+        n for n in _REGISTRY if n not in NAMES)
+
+
+def make_controller(name: str, gains: Gains | None = None) -> Controller:
+    """A fresh controller by registry name, with the given (or the project's) gains."""
+    _load_all()
+    if name not in _REGISTRY:
+        raise ConfigError(f"controller {name!r}: unknown (expected one of "
+                          f"{', '.join(_REGISTRY)})")
+    return _REGISTRY[name](gains if gains is not None else load_gains())
+
+
+def _load_all() -> None:
+    """Import the controller modules so that they register themselves."""
+    from companion.controllers import mfac, mfpc_l1, mfpc_pd, mpc, pid  # noqa: F401

@@ -1,0 +1,246 @@
+"""Model-free predictive control: the CFDL model as predictor, QP rolling optimisation.
+
+The command is u(k) = u_c(k) + v*(k): u_c is the feedback correction's command (the
+subclass: the PD law of eq 18 or the L1 law of eq 25) and v* the rolling
+optimisation's input, eq (16), re-solved every sample period.
+
+Prediction model (eqs 13-14). With the MFAC data model of mfac.py (output y = position
+increment per step Tp, dy = Phi du, Phi estimated online on a grid of Tp), an input
+held at u(k+m) over step m moves the vehicle to
+
+    p(k+i) = p(k) + i y(k) + Phi sum_{m<i} (u(k+m) - u(k-1)),    i = 1..N,
+
+with y(k) = Tp v(k) the current increment (measured ground velocity). We write it in
+the reference's path frame, which turns with the reference, and with the course
+relative to the reference's: a vehicle flying the reference keeps constant increments
+there, so the linear model is not asked to bend a straight line into the circle (its
+second-order error, s^3 / 6R^2 along track, would otherwise bias the speed). The mean
+input over step m is u_c(k) + (m + 1/2) f + (v_m + v_{m+1}) / 2: f is the change per
+step that u_c makes beyond the reference's own (the L1 law's V kappa minus the
+reference's turn rate), and the optimiser's input is a piecewise-linear deviation
+with knots v_0 (now) .. v_{N-1}, so that re-solving every sample applies the plan as
+it was modelled. The optimiser's input thus enters as x+ = x + Phi v (eq 14: A = I,
+B = Phi); Phi is rotated from the measured-course frame to the path frame.
+
+Rolling optimisation (eq 15) over V = [v_0 .. v_{N-1}]:
+
+    J = sum_i e_i^T W e_i + sum_m v_m^T R v_m + sum_{m>=1} (v_m - v_{m-1})^T S (..),
+
+e_i = p(k+i) - p_ref(k+i) in the path frame, W = diag(q_along, q_cross), R, S diagonal
+(airspeed, course). Constraints: airspeed_min <= V_c + v_V <= airspeed_max,
+|v_chi| <= course_deviation_max, |chi(k+m) - chi(k+m-1)| <= course_rate_max Tp and
+|V(k+m) - V(k+m-1)| <= airspeed_rate_max Tp.
+
+The correction keeps acting over the horizon, so the prediction runs it in the loop:
+its law is linear in the predicted errors (the PD of eq 18, or the L1 rate of eq 23
+integrated per step), du_c = Kx x + k, and the stage errors become
+x = A (c + (L (x) M) k + G V) with A = (I - (L (x) M) Kx)^-1, G = T (x) M (T the map
+from knots to summed step means, L the lower triangle of ones). Without this the
+optimiser would hold against the correction's integrated course what the correction
+is about to unwind. The Hessian 2 (G^T A^T W A G + I (x) R + D^T D (x) S) changes
+values with Phi, never its sparsity (a dense upper triangle); the constraint matrix
+is constant. OSQP is set up once; each solve updates q, l and u, and Px when Phi has
+been re-estimated (once per prediction step), warm-started, unpolished, with a fixed
+adaptive-rho interval so results are reproducible.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import abstractmethod
+
+import numpy as np
+import scipy.sparse as sp
+
+from companion.controllers.base import SampledController
+from companion.controllers.gains import Gains, LimitGains, MfpcGains
+from companion.controllers.mfac import CfdlData
+from companion.controllers.qp import OSQP_INFTY, FastQp, upper_pattern
+from companion.trajectories import ReferencePoint
+from mavlink_bridge.vocabulary import VehicleState
+
+Mat2 = tuple[tuple[float, float], tuple[float, float]]
+
+
+class RollingOptimiser:
+    """The QP of eqs (15)-(16) for the 2-input, 2-output CFDL prediction model.
+
+    Stage errors x = [x_1 .. x_N] (path frame, vehicle minus reference, 2 each) follow
+    x = c + G v + Lm du_c with G = T (x) M, Lm = L (x) M, and the correction's own
+    input changes du_c = Kx x + k (its feedback law, linear in the predicted errors;
+    Kx = 0 for an open-loop prediction). So x = A (c + Lm k + G v), A = (I - Lm Kx)^-1.
+    """
+
+    def __init__(self, g: MfpcGains, limits: LimitGains) -> None:
+        self.N = N = g.horizon
+        self.n = n = 2 * N
+        self.tp = g.prediction_step_s
+        self.limits = limits
+        self.course_dev_max = g.course_deviation_max_rad
+        # v_m are knots of a piecewise-linear deviation (v_0 applies now): step m sees
+        # their mean, (v_m + v_{m+1}) / 2, and the last knot is held
+        avg = 0.5 * (np.eye(N) + np.eye(N, k=1))
+        avg[-1, -1] = 1.0
+        self.L = np.tril(np.ones((N, N)))
+        self.T = self.L @ avg
+        D = (np.eye(N) - np.eye(N, k=-1))[1:]  # changes within the plan
+        self.W = np.kron(np.eye(N), np.diag([g.q_along, g.q_cross]))
+        self._const = 2.0 * (np.kron(np.eye(N), np.diag([g.r_airspeed, g.r_course]))
+                             + np.kron(D.T @ D, np.diag([g.s_airspeed, g.s_course])))
+        self._rows, self._cols = upper_pattern(n)
+        # rows: v_m (airspeed range, course deviation bound), then changes m = 1..N-1
+        self.A = A = sp.csc_matrix(np.vstack([np.eye(n), np.kron(D, np.eye(2))]))
+        self.m = A.shape[0]
+        self.lo = np.full(self.m, -OSQP_INFTY)
+        self.hi = np.full(self.m, OSQP_INFTY)
+        self.lo[1:n:2], self.hi[1:n:2] = -self.course_dev_max, self.course_dev_max
+        dv = limits.airspeed_rate_max_mps2 * self.tp
+        self.lo[n::2], self.hi[n::2] = -dv, dv
+        self.set_model(((self.tp, 0.0), (0.0, 25.0 * self.tp)))
+        self.q = np.zeros(n)
+        self.qp = FastQp(sp.csc_matrix((self.P_values, (self._rows, self._cols)),
+                                       shape=(n, n)), self.q, A, self.lo, self.hi,
+                         g.osqp_eps)
+
+    def set_model(self, M: Mat2, Kx: np.ndarray | None = None) -> None:
+        """New path-frame Phi (and correction law): new Hessian values, sent to OSQP at
+        the next solve. Done once per prediction step, not every sample."""
+        self.M = M
+        Mm = np.array(M)
+        self.Lm = np.kron(self.L, Mm)
+        G = np.kron(self.T, Mm)
+        if Kx is None:
+            self.A_cl = np.eye(self.n)
+        else:
+            self.A_cl = np.linalg.inv(np.eye(self.n) - self.Lm @ Kx)
+        G_cl = self.A_cl @ G
+        WG = self.W @ G_cl
+        H = 2.0 * G_cl.T @ WG + self._const
+        self.P_values = H[self._rows, self._cols]
+        self._qc = 2.0 * WG.T @ self.A_cl  # q = _qc @ (c + Lm k)
+        self._p_dirty = True
+
+    def hessian(self) -> np.ndarray:
+        """The full Hessian of the last QP (for checks against a closed-form solve)."""
+        H = np.zeros((self.n, self.n))
+        H[self._rows, self._cols] = self.P_values
+        return H + np.triu(H, 1).T
+
+    def solve(self, c: np.ndarray, airspeed_c: float, course_step: float,
+              prev: tuple[float, float]) -> tuple[float, float]:
+        """First input v_0 = (airspeed, course) deviation, for the model of `set_model`.
+
+        c: predicted stage errors with v = 0 and the correction frozen, plus Lm k;
+        airspeed_c: the correction's airspeed; course_step: its course change per step
+        (for the rate bound); prev: the deviation applied last (returned on failure).
+        """
+        lim, n = self.limits, self.n
+        self.q = q = self._qc @ c
+        lo, hi = self.lo, self.hi
+        lo[0:n:2] = lim.airspeed_min_mps - airspeed_c
+        hi[0:n:2] = lim.airspeed_max_mps - airspeed_c
+        dchi = lim.course_rate_max_radps * self.tp
+        lo[n + 1::2] = -dchi - course_step
+        hi[n + 1::2] = dchi - course_step
+        x = self.qp.solve(self.P_values if self._p_dirty else None, q, lo, hi)
+        self._p_dirty = False
+        if x is None:
+            return prev
+        return float(x[0]), float(x[1])
+
+
+class MfpcController(SampledController):
+    """MFPC: CFDL estimate -> rolling optimisation -> plus the feedback correction."""
+
+    def __init__(self, gains: Gains) -> None:
+        g = gains.mfpc
+        super().__init__(gains.limits, g.sample_period_s)
+        self.g = g
+        self.data = CfdlData(gains.ppd, g.prediction_step_s)
+        self.opt = RollingOptimiser(g, gains.limits)
+        self._dev = (0.0, 0.0)
+
+    def _reset(self, state: VehicleState, reference: ReferencePoint) -> None:
+        self.data.reset(state, self.command_airspeed_mps, self.command_course_rad)
+        self._dev = (0.0, 0.0)
+        self._reset_correction(state, reference)
+
+    def _update(self, state: VehicleState, ref: ReferencePoint,
+                dt: float) -> tuple[float, float]:
+        tp = self.g.prediction_step_s
+        v_now, chi_now = self.command_airspeed_mps, self.command_course_rad
+        self.data.accumulate(v_now, chi_now, dt)
+        if self.data.sample(state, chi_now) or self.updates == 0:
+            self._set_model(state, ref)
+        v_c, chi_c = self._correction(state, ref, dt)
+        rate = self._course_rate(state, ref)
+        x0, c = self._free_errors(state, ref, (v_c - v_now, chi_c - chi_now),
+                                  (rate - ref.speed_mps * ref.curvature_1pm) * tp)
+        k = self._feedback_constant(state, ref, x0)
+        if k is not None:
+            c = c + self.opt.Lm @ k
+        self._dev = self.opt.solve(c, v_c, rate * tp, self._dev)
+        return v_c + self._dev[0], chi_c + self._dev[1]
+
+    def _set_model(self, state: VehicleState, ref: ReferencePoint) -> None:
+        """Phi (estimated in the measured-course frame) in the reference's path frame,
+        with the correction's feedback law in the prediction loop.
+
+        Done when Phi is re-estimated, once per prediction step; in between the model,
+        hence the QP's matrices, stay as they are and only its vectors change.
+        """
+        rel = self.data.frame_course_rad - ref.course_rad
+        cr, sr = math.cos(rel), math.sin(rel)
+        p11, p12, p21, p22 = self.data.ppd.phi
+        self.opt.set_model(((cr * p11 - sr * p21, cr * p12 - sr * p22),
+                            (sr * p11 + cr * p21, sr * p12 + cr * p22)),
+                           self._feedback_matrix(state, ref))
+
+    def _free_errors(self, state: VehicleState, ref: ReferencePoint,
+                     jump: tuple[float, float], f_rel: float) -> tuple[
+                         tuple[float, float, float, float], np.ndarray]:
+        """Today's path-frame error and its rate (x0), and the stage errors p(k+i) -
+        p_ref(k+i), i = 1..N, for v = 0 with the correction's feedback frozen.
+
+        In the frame that turns with the reference: a vehicle holding its course
+        relative to the reference's keeps its increments, the reference's own are
+        (V_ref Tp, 0); f_rel is the correction's course change per step beyond the
+        reference's (zero when it turns at the reference's rate).
+        """
+        tp, N = self.g.prediction_step_s, self.g.horizon
+        (m11, m12), (m21, m22) = self.opt.M
+        c, s = math.cos(ref.course_rad), math.sin(ref.course_rad)
+        en, ee = state.north_m - ref.north_m, state.east_m - ref.east_m
+        ea, ec = en * c + ee * s, -en * s + ee * c
+        vn, ve = state.vn_mps - ref.vn_mps, state.ve_mps - ref.ve_mps
+        ra, rc = vn * c + ve * s, -vn * s + ve * c  # error rates
+        # increments per step: measured, minus the reference's, plus the jump to u_c
+        da = ra * tp + m11 * jump[0] + m12 * jump[1]
+        dc = rc * tp + m21 * jump[0] + m22 * jump[1]
+        fa, fc = m12 * f_rel, m22 * f_rel
+        out = np.empty(2 * N)
+        for i in range(1, N + 1):  # sum over steps m < i of the ramp (m + 1/2) f is i^2/2
+            out[2 * i - 2] = ea + i * da + 0.5 * i * i * fa
+            out[2 * i - 1] = ec + i * dc + 0.5 * i * i * fc
+        return (ea, ec, ra, rc), out
+
+    def _feedback_matrix(self, state: VehicleState, ref: ReferencePoint) -> np.ndarray | None:
+        """Kx of the correction's law du_c = Kx x + k over the horizon (None: open loop)."""
+        return None
+
+    def _feedback_constant(self, state: VehicleState, ref: ReferencePoint,
+                           x0: tuple[float, float, float, float]) -> np.ndarray | None:
+        """k of that law, from today's error and rate x0 = (along, cross, rates)."""
+        return None
+
+    @abstractmethod
+    def _reset_correction(self, state: VehicleState, reference: ReferencePoint) -> None: ...
+
+    @abstractmethod
+    def _course_rate(self, state: VehicleState, ref: ReferencePoint) -> float:
+        """Course rate (rad/s) the correction's command will keep on its own."""
+
+    @abstractmethod
+    def _correction(self, state: VehicleState, ref: ReferencePoint,
+                    dt: float) -> tuple[float, float]:
+        """The feedback correction's command (airspeed, unwrapped course)."""

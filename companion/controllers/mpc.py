@@ -1,0 +1,346 @@
+"""Classic model-based MPC: the baseline the paper's runtime comparison is made against.
+
+Prediction model (physical): a point mass flying the autopilot's closed loops,
+
+    d(p)/dt   = (V + dv) [cos chi, sin chi]      ground track at course chi
+    d(V)/dt   = (V_c - V) / tau_V                airspeed loop, first order
+    d(chi)/dt = (chi_c - chi) / tau_chi          course loop, first order
+
+with dv = ground speed - airspeed measured now and held over the horizon (the
+along-track wind), and input disturbances b_V, b_chi (y_c + b replaces y_c) estimated
+from the measured rates and low-pass filtered: offset-free MPC, so that a loop the
+first-order model does not describe exactly (e.g. one that follows a course ramp
+without lag) leaves no standing error. tau_V and tau_chi are the inner
+loop's, identified from step responses by `identify_time_constants` (least-squares
+fit of a first-order step response to a 2 m/s airspeed step and a 10 deg course step
+from level flight). The lags are
+discretised exactly for a piecewise-linear command (first-order hold: u_i are the
+command's knots, u_0 the command now, so re-solving every sample applies the plan
+as it was modelled), the position by the trapezoidal rule, on the prediction step Tp.
+
+Each sample the model is linearised along a nominal trajectory (measured V and
+course, the course turning with the reference), giving an LTV system x(i+1) = A_i x(i)
++ B u(i) + c_i, x = [along, cross, V, chi - chi_ref(k)] in the reference's path frame
+with the vehicle at the origin, u = [V_c, chi_c - chi_ref(k)]. The QP keeps states and
+inputs as variables (sparse, as OSQP likes it):
+
+    min sum_i e_i^T W_i e_i + (u_i - u_ref,i)^T R (u_i - u_ref,i)
+              + (du_i - du_ref)^T S (du_i - du_ref),    du_i = u_i - u_{i-1}, i >= 1
+
+subject to the dynamics (equalities), airspeed_min <= V_c <= airspeed_max and the same
+airspeed and course rate bounds as MFPC. e_i is the position error, W_i =
+diag(q_along, q_cross) turned to the stage's path direction, u_ref the reference's
+speed and course and du_ref its course change per step (so a steady turn costs
+nothing). Set up once; every sample updates the dynamics' values (Ax), the stage
+weights (Px), q, l and u, and solves warm-started with OSQP.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+import scipy.sparse as sp
+
+from companion.controllers.base import SampledController, clamp, measured_airspeed, register
+from companion.controllers.gains import Gains
+from companion.controllers.qp import FastQp
+from companion.trajectories import ReferencePoint
+from mavlink_bridge.vocabulary import GuidanceCommand, VehicleState, wrap_pi
+
+NX, NU = 4, 2
+
+
+class _Layout:
+    """Index bookkeeping of the sparse QP: z = [x_1 .. x_N, u_0 .. u_{N-1}]."""
+
+    def __init__(self, N: int) -> None:
+        self.N = N
+        self.nz = N * (NX + NU)
+
+    def x(self, i: int, j: int) -> int:  # state j of x_i, i = 1..N
+        return (i - 1) * NX + j
+
+    def u(self, i: int, j: int) -> int:  # input j of u_i, i = 0..N-1
+        return self.N * NX + i * NU + j
+
+
+def _sparse_with_index(entries: dict[tuple[int, int], float], shape: tuple[int, int]) -> tuple[
+        sp.csc_matrix, dict[tuple[int, int], int]]:
+    rows, cols = zip(*entries, strict=True)
+    M = sp.csc_matrix((list(entries.values()), (rows, cols)), shape=shape)
+    M.sort_indices()
+    index = {}
+    for c in range(shape[1]):
+        for k in range(M.indptr[c], M.indptr[c + 1]):
+            index[(int(M.indices[k]), c)] = k
+    return M, index
+
+
+@register("mpc")
+class MpcController(SampledController):
+    """Model-based MPC; gains in [mpc]."""
+
+    def __init__(self, gains: Gains) -> None:
+        g = gains.mpc
+        super().__init__(gains.limits, g.sample_period_s)
+        self.g = g
+        self.N = g.horizon
+        self.lay = _Layout(g.horizon)
+        tp = g.prediction_step_s
+        self.aV = math.exp(-tp / g.tau_airspeed_s)
+        self.aC = math.exp(-tp / g.tau_course_s)
+        # first-order hold: the response to an input ramping from u_i to u_{i+1}
+        self.gV = 1.0 - g.tau_airspeed_s * (1.0 - self.aV) / tp
+        self.gC = 1.0 - g.tau_course_s * (1.0 - self.aC) / tp
+        self._build()
+
+    # ------------------------------------------------------------ set-up, once
+    def _build(self) -> None:
+        N, lay, g = self.N, self.lay, self.g
+        A: dict[tuple[int, int], float] = {}
+        row = 0
+        for i in range(N):  # x_{i+1} - A_i x_i - A'_i x_{i+1} - B u_i = c_i
+            for j in range(NX):
+                A[(row + j, lay.x(i + 1, j))] = 1.0
+            for j in (0, 1):  # trapezoidal position rows: V and chi at both ends
+                A[(row + j, lay.x(i + 1, 2))] = 0.0
+                A[(row + j, lay.x(i + 1, 3))] = 0.0
+            if i > 0:
+                for j in range(NX):
+                    A[(row + j, lay.x(i, j))] = -1.0
+                for j in (0, 1):
+                    A[(row + j, lay.x(i, 2))] = 0.0
+                    A[(row + j, lay.x(i, 3))] = 0.0
+                A[(row + 2, lay.x(i, 2))] = -self.aV
+                A[(row + 3, lay.x(i, 3))] = -self.aC
+            A[(row + 2, lay.u(i, 0))] = -(1.0 - self.aV - (self.gV if i < N - 1 else 0.0))
+            A[(row + 3, lay.u(i, 1))] = -(1.0 - self.aC - (self.gC if i < N - 1 else 0.0))
+            if i < N - 1:
+                A[(row + 2, lay.u(i + 1, 0))] = -self.gV
+                A[(row + 3, lay.u(i + 1, 1))] = -self.gC
+            row += NX
+        self.n_eq = row
+        for i in range(N):  # airspeed command range
+            A[(row, lay.u(i, 0))] = 1.0
+            row += 1
+        for i in range(N):  # input changes (u_{-1} enters through the bounds)
+            for j in range(NU):
+                A[(row + j, lay.u(i, j))] = 1.0
+                if i > 0:
+                    A[(row + j, lay.u(i - 1, j))] = -1.0
+            row += NU
+        self.A, self._aidx = _sparse_with_index(A, (row, lay.nz))
+        self.Ax = self.A.data.copy()
+        self.m = row
+        P: dict[tuple[int, int], float] = {}
+        for i in range(1, N + 1):
+            P[(lay.x(i, 0), lay.x(i, 0))] = 1.0
+            P[(lay.x(i, 0), lay.x(i, 1))] = 0.0
+            P[(lay.x(i, 1), lay.x(i, 1))] = 1.0
+        ra, rc, sa, sc = g.r_airspeed, g.r_course, g.s_airspeed, g.s_course
+        for i in range(N):
+            n_terms = (i > 0) + (i < N - 1)  # differences u_i - u_{i-1} it appears in
+            P[(lay.u(i, 0), lay.u(i, 0))] = 2.0 * (ra + sa * n_terms)
+            P[(lay.u(i, 1), lay.u(i, 1))] = 2.0 * (rc + sc * n_terms)
+            if i > 0:
+                P[(lay.u(i - 1, 0), lay.u(i, 0))] = -2.0 * sa
+                P[(lay.u(i - 1, 1), lay.u(i, 1))] = -2.0 * sc
+        self.P, self._pidx = _sparse_with_index(P, (lay.nz, lay.nz))
+        self.Px = self.P.data.copy()
+        self.lo = np.zeros(self.m)
+        self.hi = np.zeros(self.m)
+        self.q = np.zeros(lay.nz)
+        self.qp = FastQp(self.P, self.q, self.A, self.lo - 1.0, self.hi + 1.0, g.osqp_eps)
+
+    # ------------------------------------------------------------ every sample
+    def _reset(self, state: VehicleState, reference: ReferencePoint) -> None:
+        self._bias = [0.0, 0.0]
+        self._meas_prev: tuple[float, float] | None = None
+
+    def _observe_bias(self, v_air: float, course: float, dt: float) -> None:
+        """Input-disturbance estimate (offset-free MPC): the constant b that makes the
+        measured rate match the model, dy/dt = (y_c + b - y) / tau, low-pass filtered."""
+        g = self.g
+        if self._meas_prev is not None and g.disturbance_time_s > 0.0:
+            v_prev, c_prev = self._meas_prev
+            k = min(1.0, dt / g.disturbance_time_s)
+            raw_v = g.tau_airspeed_s * (v_air - v_prev) / dt - (self.command_airspeed_mps
+                                                                - v_prev)
+            raw_c = g.tau_course_s * wrap_pi(course - c_prev) / dt - wrap_pi(
+                self.command_course_rad - c_prev)
+            self._bias[0] = clamp(self._bias[0] + k * (raw_v - self._bias[0]), -5.0, 5.0)
+            self._bias[1] = clamp(self._bias[1] + k * (raw_c - self._bias[1]), -0.5, 0.5)
+        self._meas_prev = (v_air, course)
+
+    def _update(self, state: VehicleState, ref: ReferencePoint,
+                dt: float) -> tuple[float, float]:
+        lay, N, tp = self.lay, self.N, self.g.prediction_step_s
+        v_air = measured_airspeed(state)
+        dv = state.groundspeed_mps - v_air
+        self._observe_bias(v_air, state.course_rad, dt)
+        bv, bc = (1.0 - self.aV) * self._bias[0], (1.0 - self.aC) * self._bias[1]
+        chi0 = wrap_pi(state.course_rad - ref.course_rad) if state.groundspeed_mps > 1.0 else (
+            wrap_pi(self.command_course_rad - ref.course_rad))
+        turn = ref.speed_mps * ref.curvature_1pm * tp  # reference course change per step
+        c, s = math.cos(ref.course_rad), math.sin(ref.course_rad)
+        en, ee = ref.north_m - state.north_m, ref.east_m - state.east_m
+        ra0, rc0 = en * c + ee * s, -en * s + ee * c  # reference relative to the vehicle
+        Ax, aidx, lo, hi = self.Ax, self._aidx, self.lo, self.hi
+        self.q[:] = 0.0
+        half = 0.5 * tp
+        # p' = (V + dv) [cos chi, sin chi] linearised at stage j about (v_air, chi0 + j turn)
+        lin = [_kinematics(v_air, dv, chi0 + turn * j, half) for j in range(N + 1)]
+        for i in range(N):
+            row = i * NX
+            k0, k1 = lin[i], lin[i + 1]
+            for j in (0, 1):  # x_{i+1} end of the trapezoid
+                Ax[aidx[(row + j, lay.x(i + 1, 2))]] = -k1[2 * j]
+                Ax[aidx[(row + j, lay.x(i + 1, 3))]] = -k1[2 * j + 1]
+            const = (k0[4] + k1[4], k0[5] + k1[5])
+            if i == 0:  # the measured state x_0 goes to the right-hand side
+                for j in (0, 1):
+                    lo[row + j] = hi[row + j] = (const[j] + k0[2 * j] * v_air
+                                                 + k0[2 * j + 1] * chi0)
+                lo[row + 2] = hi[row + 2] = self.aV * v_air + bv
+                lo[row + 3] = hi[row + 3] = self.aC * chi0 + bc
+            else:
+                for j in (0, 1):
+                    Ax[aidx[(row + j, lay.x(i, 2))]] = -k0[2 * j]
+                    Ax[aidx[(row + j, lay.x(i, 3))]] = -k0[2 * j + 1]
+                    lo[row + j] = hi[row + j] = const[j]
+                lo[row + 2] = hi[row + 2] = bv
+                lo[row + 3] = hi[row + 3] = bc
+            if i == N - 1:  # beyond the horizon the course command keeps turning
+                lo[row + 3] += self.gC * turn
+                hi[row + 3] += self.gC * turn
+            self._stage_cost(i + 1, ref, ra0, rc0, tp)
+        self._input_terms(ref, turn)
+        z = self.qp.solve(self.Px, self.q, lo, hi, Ax)
+        if z is None:
+            return self.command_airspeed_mps, self.command_course_rad
+        vc, chic = float(z[lay.u(0, 0)]), float(z[lay.u(0, 1)])
+        return vc, self.command_course_rad + wrap_pi(ref.course_rad + chic
+                                                     - self.command_course_rad)
+
+    def _stage_cost(self, i: int, ref: ReferencePoint, ra0: float, rc0: float,
+                    tp: float) -> None:
+        """Weights and linear terms of the position error at stage i."""
+        g, lay = self.g, self.lay
+        # reference position at stage i, on its circle/line, in the frame at k
+        k = ref.curvature_1pm
+        d = ref.speed_mps * tp * i
+        if k == 0.0:
+            ra, rc, ang = ra0 + d, rc0, 0.0
+        else:
+            ang = k * d
+            ra = ra0 + math.sin(ang) / k
+            rc = rc0 + (1.0 - math.cos(ang)) / k
+        ca, sa = math.cos(ang), math.sin(ang)
+        wa, wc = g.q_along, g.q_cross
+        w11 = wa * ca * ca + wc * sa * sa
+        w12 = (wa - wc) * ca * sa
+        w22 = wa * sa * sa + wc * ca * ca
+        P, idx = self.Px, self._pidx
+        ia, ic = lay.x(i, 0), lay.x(i, 1)
+        P[idx[(ia, ia)]] = 2.0 * w11
+        P[idx[(ia, ic)]] = 2.0 * w12
+        P[idx[(ic, ic)]] = 2.0 * w22
+        self.q[ia] = -2.0 * (w11 * ra + w12 * rc)
+        self.q[ic] = -2.0 * (w12 * ra + w22 * rc)
+
+    def _input_terms(self, ref: ReferencePoint, turn: float) -> None:
+        """Reference-input pull, smoothing, input change bounds, airspeed range.
+
+        u_i are the knots of a piecewise-linear command (u_0 applies now), so the
+        first knot is bounded against the command applied last.
+        """
+        g, lay, N, lim = self.g, self.lay, self.N, self.limits
+        tp = g.prediction_step_s
+        for i in range(N):
+            self.q[lay.u(i, 0)] = -2.0 * g.r_airspeed * ref.speed_mps
+            self.q[lay.u(i, 1)] = -2.0 * g.r_course * turn * i
+        # S penalises (u_i - u_{i-1}) - (0, turn) within the plan: only departures from
+        # the reference's own turn cost, not the steady turn itself
+        for i in range(1, N):
+            self.q[lay.u(i, 1)] -= 2.0 * g.s_course * turn
+            self.q[lay.u(i - 1, 1)] += 2.0 * g.s_course * turn
+        vprev = self.command_airspeed_mps
+        cprev = wrap_pi(self.command_course_rad - ref.course_rad)
+        row = self.n_eq
+        self.lo[row:row + N] = lim.airspeed_min_mps
+        self.hi[row:row + N] = lim.airspeed_max_mps
+        row += N
+        dv, dchi = lim.airspeed_rate_max_mps2 * tp, lim.course_rate_max_radps * tp
+        for i in range(N):
+            base_v, base_c = (vprev, cprev) if i == 0 else (0.0, 0.0)
+            self.lo[row] = base_v - dv
+            self.hi[row] = base_v + dv
+            self.lo[row + 1] = base_c - dchi
+            self.hi[row + 1] = base_c + dchi
+            row += NU
+
+
+def _kinematics(v_air: float, dv: float, chi: float, h: float) -> tuple[float, ...]:
+    """h * (V + dv) [cos chi, sin chi] linearised about (v_air, chi): coefficients on V
+    and chi of the along and cross rows, then the two constants."""
+    vb = v_air + dv
+    cb, sb = math.cos(chi), math.sin(chi)
+    return (h * cb, -h * vb * sb, h * sb, h * vb * cb,
+            h * (vb * cb + vb * sb * chi - v_air * cb), h * (vb * sb - vb * cb * chi - v_air * sb))
+
+
+def identify_time_constants(
+    reset: Callable[[], VehicleState],
+    step: Callable[[GuidanceCommand], VehicleState],
+    *, dt_s: float = 0.01, settle_s: float = 10.0, duration_s: float = 15.0,
+    airspeed_step_mps: float = 2.0, course_step_rad: float = math.radians(10.0),
+) -> tuple[float, float]:
+    """(tau_V, tau_chi) of a plant's airspeed and course loops from step responses.
+
+    The plant is reset, flown level at its initial airspeed and course for settle_s,
+    then given each step separately; tau is the least-squares fit of 1 - exp(-t/tau)
+    to the normalised response over duration_s.
+    """
+    taus = []
+    for which in (0, 1):
+        s = reset()
+        v0, chi0, alt = measured_airspeed(s), s.course_rad, s.altitude_m
+        for _ in range(round(settle_s / dt_s)):
+            s = step(GuidanceCommand(v0, chi0, alt))
+        y0 = measured_airspeed(s) if which == 0 else s.course_rad
+        cmd = (GuidanceCommand(v0 + airspeed_step_mps, chi0, alt) if which == 0 else
+               GuidanceCommand(v0, wrap_pi(chi0 + course_step_rad), alt))
+        final = airspeed_step_mps if which == 0 else course_step_rad
+        ys = []
+        for _ in range(round(duration_s / dt_s)):
+            s = step(cmd)
+            y = measured_airspeed(s) - y0 if which == 0 else wrap_pi(s.course_rad - y0)
+            ys.append(y / final)
+        taus.append(fit_first_order_tau(ys, dt_s))
+    return taus[0], taus[1]
+
+
+def fit_first_order_tau(ys: list[float], dt_s: float, lo: float = 0.02,
+                        hi: float = 30.0) -> float:
+    """tau minimising sum (y_k - (1 - exp(-t_k / tau)))^2, t_k = (k + 1) dt (golden search
+    on log tau)."""
+    def cost(log_tau: float) -> float:
+        tau = math.exp(log_tau)
+        return sum((y - 1.0 + math.exp(-(k + 1) * dt_s / tau)) ** 2 for k, y in enumerate(ys))
+
+    a, b = math.log(lo), math.log(hi)
+    r = (math.sqrt(5.0) - 1.0) / 2.0
+    c, d = b - r * (b - a), a + r * (b - a)
+    fc, fd = cost(c), cost(d)
+    for _ in range(60):
+        if fc < fd:
+            b, d, fd = d, c, fc
+            c = b - r * (b - a)
+            fc = cost(c)
+        else:
+            a, c, fc = c, d, fd
+            d = a + r * (b - a)
+            fd = cost(d)
+    return math.exp((a + b) / 2.0)

@@ -1,0 +1,50 @@
+"""Closed-loop flights for controller tests: plant + controller + trajectory -> errors."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from companion.controllers.base import Controller
+from companion.trajectories import SegmentPath
+
+
+@dataclass
+class FlightResult:
+    """Errors of one flight (m): position vs the timed reference, and distance to path."""
+
+    position_rmse_m: float
+    cross_track_rmse_m: float
+    position_max_m: float
+    cross_track_max_m: float
+    steps: int
+    phi_history: list[tuple[float, ...]] = field(default_factory=list)
+
+
+def fly(controller: Controller, plant, trajectory: SegmentPath, duration_s: float, *,
+        skip_s: float = 0.0, record_phi: bool = False) -> FlightResult:
+    """Fly `duration_s`; errors are accumulated after `skip_s` (the start transient)."""
+    state = plant.reset()
+    ref = trajectory.reference(state.time_s)
+    controller.reset(state, ref)
+    n = 0
+    sum_p = sum_c = max_p = max_c = 0.0
+    phis: list[tuple[float, ...]] = []
+    steps = round(duration_s / plant.dt)
+    for _ in range(steps):
+        cmd = controller.step(state, ref)
+        state = plant.step(cmd)
+        ref = trajectory.reference(state.time_s)
+        if record_phi:
+            phis.append(controller.data.ppd.phi)  # type: ignore[attr-defined]
+        if state.time_s < skip_s:
+            continue
+        ep = math.hypot(ref.north_m - state.north_m, ref.east_m - state.east_m)
+        near = trajectory.closest(state.north_m, state.east_m, state.time_s)
+        ec = math.hypot(near.north_m - state.north_m, near.east_m - state.east_m)
+        sum_p += ep * ep
+        sum_c += ec * ec
+        max_p, max_c = max(max_p, ep), max(max_c, ec)
+        n += 1
+    return FlightResult(math.sqrt(sum_p / max(n, 1)), math.sqrt(sum_c / max(n, 1)), max_p, max_c,
+                        steps, phis)

@@ -1,0 +1,269 @@
+"""Controllers without a flight: registry, gains file, estimator, QPs, L1 law, timing rules."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import random
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from companion.controllers import base, l1, mfac, mfpc, mpc
+from companion.controllers.base import controller_names, make_controller
+from companion.controllers.gains import (
+    DEFAULT_GAINS_PATH,
+    PpdGains,
+    gains_from_dict,
+    load_gains,
+)
+from companion.trajectories import circle, waypoints
+from mavlink_bridge.errors import ConfigError
+from mavlink_bridge.vocabulary import VehicleState
+from tests.standin_plant import StandinPlant
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+NAMES = ("pid", "mfac", "mfpc-pd", "mfpc-l1", "mpc")
+
+
+def _state(t: float = 0.0, n: float = 0.0, e: float = 0.0, vn: float = 25.0,
+           ve: float = 0.0) -> VehicleState:
+    return VehicleState(t, n, e, -120.0, vn, ve, 0.0, 0.0, 0.0, 0.0,
+                        airspeed_mps=math.hypot(vn, ve))
+
+
+# ---------------------------------------------------------------- registry and gains
+
+def test_registry_has_the_five_and_refuses_others() -> None:
+    assert set(controller_names()) == set(NAMES)
+    for name in NAMES:
+        ctl = make_controller(name)
+        assert ctl.name == name
+        assert "eq" in (type(ctl).__doc__ or "") + (__import__(type(ctl).__module__,
+                                                               fromlist=["x"]).__doc__ or "")
+    with pytest.raises(ConfigError, match="controller 'lqr': unknown"):
+        make_controller("lqr")
+
+
+def test_gains_file_loads_and_override_merges(tmp_path) -> None:
+    g = load_gains()
+    assert g.mfpc.horizon == 5 and g.mpc.horizon == g.mfpc.horizon
+    f = tmp_path / "mine.toml"
+    f.write_text("[mfpc_l1]\nl1_m = 77\n[limits]\ncourse_rate_max_radps = 0.25\n")
+    h = load_gains(f)
+    assert h.mfpc_l1.l1_m == 77.0 and h.limits.course_rate_max_radps == 0.25
+    assert h.pid == g.pid  # untouched sections stay the project's
+
+
+@pytest.mark.parametrize(("text", "needle"), [
+    ("[mfpc]\nhorizonn = 5", "gains mfpc.horizonn: unknown key"),
+    ("[lqr]\nk = 1", "unknown section [lqr]"),
+    ("[mfpc]\nhorizon = 5.5", "gains mfpc.horizon: must be an integer"),
+    ("[ppd]\neta = 3.0", "gains ppd.eta: must be in (0, 2]"),
+    ("[mfpc_pd]\nkp = [[1, 2]]", "gains mfpc_pd.kp: must be a 2x2 matrix"),
+    ("[pid]\nalong_kp = \"x\"", "gains pid.along_kp: must be a finite number"),
+    ("[limits]\nairspeed_min_mps = 40.0", "gains limits.airspeed_min_mps"),
+    ("[mfpc]\nsample_period_s = 0.9\nprediction_step_s = 1.0", "sample_period_s: must be in"),
+    ("x = [", "cannot read"),
+])
+def test_bad_gains_are_refused_naming_the_key(tmp_path, text: str, needle: str) -> None:
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        make_controller("mfpc-l1", load_gains(f))
+    assert needle in str(info.value)
+
+
+def test_missing_key_is_refused() -> None:
+    data = tomllib.loads(DEFAULT_GAINS_PATH.read_text())
+    del data["mpc"]["tau_course_s"]
+    with pytest.raises(ConfigError, match=r"gains mpc\.tau_course_s: missing"):
+        gains_from_dict(data)
+
+
+# ---------------------------------------------------------------- PPD estimator (eq 12)
+
+def _ppd(**kw) -> PpdGains:
+    base_kw = dict(eta=1.0, mu=1e-3, epsilon=1e-9, phi0_per_s=((1.0, 0.0), (0.0, 1.0)),
+                   diag_min_ratio=0.01, diag_max_ratio=100.0, offdiag_max_ratio=100.0)
+    base_kw.update(kw)
+    return PpdGains(**base_kw)
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.002])
+def test_ppd_converges_on_a_known_linear_plant(noise: float) -> None:
+    """dy(k+1) = Phi du(k) with Phi known; the estimate ends within 3 % of it."""
+    true = np.array([[0.8, 0.15], [-0.3, 2.4]])
+    est = mfac.PpdEstimator(_ppd(), 1.0)
+    rng = random.Random(1)
+    for _ in range(3000):
+        du = np.array([rng.uniform(-0.5, 0.5), rng.uniform(-0.1, 0.1)])
+        dy = true @ du + np.array([rng.gauss(0, noise), rng.gauss(0, noise)])
+        est.update(du[0], du[1], dy[0], dy[1])
+    err = np.linalg.norm(np.array(est.matrix()) - true) / np.linalg.norm(true)
+    assert err < 0.03
+    assert est.resets == 0
+
+
+def test_ppd_reset_rule() -> None:
+    est = mfac.PpdEstimator(_ppd(mu=1e-6, diag_min_ratio=0.5, diag_max_ratio=2.0,
+                                 offdiag_max_ratio=0.1), 2.0)
+    assert est.phi0 == (2.0, 0.0, 0.0, 2.0)  # phi0_per_s times the sample period
+    est.update(1.0, 0.0, -1.0, 0.0)  # drives phi11 negative: sign flip -> reset
+    assert est.phi[0] == 2.0 and est.resets >= 1
+    est.update(1.0, 0.0, 2.0, 1.0)  # phi21 -> 1.0 > 0.1 x phi0_11: reset
+    assert est.phi[2] == 0.0
+    est.phi = (1.5, 0.0, 0.0, 3.0)
+    est.update(0.0, 0.0, 5.0, 5.0)  # no excitation: back to phi0
+    assert est.phi == est.phi0
+
+
+# ---------------------------------------------------------------- rolling optimisation QP
+
+def _optimiser(**kw) -> mfpc.RollingOptimiser:
+    g = load_gains()
+    return mfpc.RollingOptimiser(dataclasses.replace(g.mfpc, **kw), g.limits)
+
+
+def test_mfpc_qp_matches_closed_form_when_no_bound_is_active() -> None:
+    opt = _optimiser(osqp_eps=1e-7)
+    tp = opt.tp
+    M = ((0.9 * tp, 0.02 * tp), (-0.01 * tp, 24.0 * tp))
+    C = [(0.3 + 0.1 * i, -0.2 - 0.05 * i) for i in range(opt.N)]
+    opt.set_model(M)
+    opt.solve(np.array(C).ravel(), 28.0, 0.0, (0.0, 0.0))
+    x = opt.qp.last_x
+    exact = -np.linalg.solve(opt.hessian(), opt.q)
+    lo, hi = opt.lo, opt.hi
+    A = opt.A.toarray()  # constant: only vectors and P values change
+    assert np.all(A @ exact > lo + 1e-3) and np.all(A @ exact < hi - 1e-3)  # inactive
+    np.testing.assert_allclose(x, exact, atol=1e-3 * max(1.0, np.abs(exact).max()))
+    assert np.abs(exact).max() > 1e-3  # a non-trivial solution
+
+
+def test_mfpc_qp_bounds_hold_when_active() -> None:
+    opt = _optimiser()
+    tp = opt.tp
+    M = ((tp, 0.0), (0.0, 25.0 * tp))
+    C = [(-80.0 - 10 * i, 60.0 + 10 * i) for i in range(opt.N)]  # far behind, far off
+    opt.set_model(M)
+    v, chi = opt.solve(np.array(C).ravel(), 34.0, 0.01, (0.0, 0.0))
+    x = opt.qp.last_x
+    A = opt.A.toarray()
+    tol = 1e-3
+    assert np.all(A @ x >= opt.lo - tol) and np.all(A @ x <= opt.hi + tol)
+    lim = load_gains().limits
+    assert 34.0 + v <= lim.airspeed_max_mps + tol  # airspeed bound active
+    assert abs(chi) <= load_gains().mfpc.course_deviation_max_rad + tol
+    assert np.isclose(34.0 + v, lim.airspeed_max_mps, atol=1e-2)
+    unconstrained = -np.linalg.solve(opt.hessian(), opt.q)
+    assert np.abs(unconstrained[0]) > np.abs(x[0]) + 0.1  # the bound changed the answer
+
+
+def test_mpc_qp_matches_equality_constrained_closed_form() -> None:
+    """With no inequality active the OSQP answer solves the KKT system of the QP."""
+    ctl = make_controller("mpc")
+    traj = circle()
+    s = _state(0.0, -0.3, 0.2, 28.27, 0.1)
+    ctl.reset(s, traj.reference(0.0))
+    ctl.step(s, traj.reference(0.0))
+    z = ctl.qp.last_x
+    # the values OSQP solved with: the set-up sparsity with this sample's values
+    P = sp.csc_matrix((ctl.Px, ctl.P.indices, ctl.P.indptr), shape=ctl.P.shape).toarray()
+    P = P + np.triu(P, 1).T
+    A = sp.csc_matrix((ctl.Ax, ctl.A.indices, ctl.A.indptr), shape=ctl.A.shape).toarray()
+    neq = ctl.n_eq
+    Aeq, b = A[:neq], ctl.lo[:neq]
+    ineq = A[neq:] @ z
+    assert np.all(ineq > ctl.lo[neq:] + 1e-4) and np.all(ineq < ctl.hi[neq:] - 1e-4)
+    kkt = np.block([[P, Aeq.T], [Aeq, np.zeros((neq, neq))]])
+    exact = np.linalg.solve(kkt, np.concatenate([-ctl.q, b]))[: len(z)]
+    np.testing.assert_allclose(z, exact, atol=2e-3 * max(1.0, np.abs(exact).max()))
+
+
+# ---------------------------------------------------------------- L1 law (eqs 19-25)
+
+def test_l1_offset_signs_and_straight_limit() -> None:
+    right = circle()  # centre (0, 450)
+    ref = right.reference(0.0)
+    assert l1.l1_offset(_state(e=-3.0), ref)[0] == pytest.approx(3.0)  # outside: turn right
+    assert l1.l1_offset(_state(e=2.0), ref)[0] == pytest.approx(-2.0)
+    left = circle(turn="left")
+    assert l1.l1_offset(_state(e=3.0), left.reference(0.0))[0] == pytest.approx(-3.0)
+    # Rd -> infinity: the circle law becomes the straight-line law
+    big = circle(radius=1e7).reference(0.0)
+    line = waypoints([[0, 0], [1000, 0]]).reference(0.0)
+    s = _state(n=1.0, e=-4.0, vn=25.0, ve=1.2)
+    e_big, r_big = l1.l1_offset(s, big)
+    e_line, r_line = l1.l1_offset(s, line)
+    assert (e_big, r_big) == pytest.approx((e_line, r_line), abs=1e-5)
+    assert l1.l1_p(100.0, line, 0.1) == 1.0
+    assert l1.l1_p(100.0, ref, 0.1) == pytest.approx(1.0 - 0.25 * (100 / 450) ** 2)
+    # on the path, flying the path: the turn rate is the feed-forward V / Rd
+    w = l1.l1_turn_rate(0.0, 0.0, 28.0, 100.0, 0.9, 1.0 / 450.0)
+    assert w == pytest.approx(28.0 / 450.0)
+    a = l1.l1_lateral_acceleration(1.0, 0.0, 28.0, 100.0, 1.0, 0.0)
+    assert a == pytest.approx(2.0 * (28.0 / 100.0) ** 2)  # eq 21's first term
+
+
+# ---------------------------------------------------------------- timing and purity
+
+def test_sample_hold_dt_clamp_and_altitude_passthrough() -> None:
+    g = load_gains()
+    g = dataclasses.replace(g, pid=dataclasses.replace(g.pid, sample_period_s=0.05))
+    ctl = make_controller("pid", g)
+    traj = circle(altitude=150.0)
+    ctl.reset(_state(), traj.reference(0.0))
+    c0 = ctl.step(_state(0.0, e=-5.0), traj.reference(0.0))
+    c1 = ctl.step(_state(0.02, e=-9.0), traj.reference(0.02))  # within the period: held
+    assert (c1.airspeed_mps, c1.course_rad) == (c0.airspeed_mps, c0.course_rad)
+    assert c0.altitude_m == c1.altitude_m == 150.0
+    assert ctl.updates == 1
+    ctl.step(_state(0.05, e=-9.0), traj.reference(0.05))
+    assert ctl.updates == 2
+    c3 = ctl.step(_state(30.0, e=-9.0), traj.reference(30.0))  # a 30 s gap: dt clamped
+    assert abs(c3.course_rad - c0.course_rad) <= g.limits.course_rate_max_radps * (
+        g.limits.dt_max_s) + 0.05 + 1e-9
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_deterministic_and_bounded(name: str) -> None:
+    """Same inputs, same commands; every command inside the shared limits."""
+    lim = load_gains().limits
+    runs = []
+    for _ in range(2):
+        plant = StandinPlant()
+        traj = circle()
+        ctl = make_controller(name)
+        s = plant.reset(east_m=-8.0)
+        ctl.reset(s, traj.reference(0.0))
+        cmds = []
+        for _ in range(300):
+            cmd = ctl.step(s, traj.reference(s.time_s))
+            assert lim.airspeed_min_mps <= cmd.airspeed_mps <= lim.airspeed_max_mps
+            if cmds:
+                dchi = math.remainder(cmd.course_rad - cmds[-1].course_rad, 2 * math.pi)
+                assert abs(dchi) <= lim.course_rate_max_radps * 0.01 + 1e-9
+            cmds.append(cmd)
+            s = plant.step(cmd)
+        runs.append(cmds)
+    assert runs[0] == runs[1]
+
+
+def test_identify_time_constants_of_the_stand_in() -> None:
+    plant = StandinPlant(tau_v=3.0, tau_chi=1.5)
+    tau_v, tau_chi = mpc.identify_time_constants(plant.reset, plant.step)
+    assert tau_v == pytest.approx(3.0, rel=0.03)
+    assert tau_chi == pytest.approx(1.5, rel=0.03)
+
+
+def test_clamp_and_unwrap_helpers() -> None:
+    assert base.unwrap_near(-3.1, 3.1) == pytest.approx(-3.1 + 2 * math.pi)
+    assert base.clamp(5.0, 0.0, 1.0) == 1.0
+    ref = circle().reference(0.0)
+    assert base.path_errors(_state(n=-10.0, e=-2.0), ref) == pytest.approx((10.0, 2.0))
