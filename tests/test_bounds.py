@@ -46,3 +46,13 @@ def _s_of_t(t_end: float, dip: float) -> float:
         v += level_full_flap_accel(p, v) * dt
         s += math.sqrt(v * v + 2.0 * GRAVITY_MPS2 * dip) * dt
     return s
+
+
+def test_crosswind_estimate_is_between_zero_and_the_wind_amplitude() -> None:
+    from tools.bounds import crosswind_along_track_bound
+
+    whole, settled = crosswind_along_track_bound()
+    assert 0.05 < settled <= whole < 2.0
+    # in still air the same QP gives only the start-up error, which the strict start
+    # bound already floors
+    assert whole > circle_start_bound().rmse_lower_bound_m

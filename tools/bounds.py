@@ -81,6 +81,9 @@ def circle_start_bound(params: AirframeParams | None = None, radius_m: float = 4
 
 
 def main() -> int:
+    whole, settled = crosswind_along_track_bound()
+    print(f"crosswind circle (eq 27): least along-track RMSE {whole:.4f} m over the run, "
+          f"{settled:.4f} m after 20 s (1-D estimate, acceleration-limited airspeed)")
     for dh in (0.0, 2.0):
         b = circle_start_bound(altitude_loss_m=dh)
         print(f"circle from Table II, altitude dip <= {dh:.0f} m: a_max at 25 m/s = "
@@ -89,6 +92,72 @@ def main() -> int:
               f"RMSE >= {b.rmse_lower_bound_m:.4f} m (no catching up before "
               f"t = {b.catch_up_s:.2f} s)")
     return 0
+
+
+
+def level_flap_accel_at(p: AirframeParams, airspeed_mps: float, flap_hz: float) -> float:
+    """Along-path acceleration in level flight at a given flapping frequency."""
+    qs = 0.5 * p.rho * airspeed_mps**2 * p.S_wing
+
+    def excess_lift(alpha: float) -> float:
+        return (qs * (p.C_L_0 + p.C_L_alpha * alpha) + p.kx * flap_hz * math.sin(alpha)
+                - p.kz * flap_hz * math.cos(alpha) - p.mass_kg * GRAVITY_MPS2)
+
+    lo, hi = -0.3, p.alpha0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if excess_lift(mid) > 0.0 else (mid, hi)
+    alpha = 0.5 * (lo + hi)
+    cd = p.C_D_0 + p.C_D_alpha * alpha - abs(p.C_D_delta_e) * p.elevator_max_rad
+    return (p.kx * flap_hz * math.cos(alpha) + p.kz * flap_hz * math.sin(alpha)
+            - qs * cd) / p.mass_kg
+
+
+def crosswind_along_track_bound(params: AirframeParams | None = None, radius_m: float = 450.0,
+                                omega_radps: float = math.pi / 50.0, duration_s: float = 160.0,
+                                dt: float = 0.1, settle_s: float = 20.0) -> tuple[float, float]:
+    """Least along-track RMSE (whole run, after settle_s) on the circle in eq 27's wind.
+
+    A one-dimensional estimate, not a strict bound: the vehicle flies the circle and
+    its ground speed along the track is its airspeed (less the crab the cross component
+    costs, linearised) plus the wind's along-track component. Airspeed changes no faster
+    than level flight allows at full and at zero flapping (the largest rates over
+    20-38 m/s). A QP (OSQP) picks the airspeed history that minimises the squared
+    along-track error; a real controller also carries cross-track error.
+    """
+    import numpy as np
+    import osqp
+    from scipy import sparse  # osqp depends on scipy
+
+    from sim_vehicle.wind import CrossWind
+
+    p = params or AirframeParams()
+    speeds = [20.0 + 0.5 * k for k in range(37)]
+    a_up = max(level_flap_accel_at(p, v, p.flap_freq_max_hz) for v in speeds)
+    a_down = -min(level_flap_accel_at(p, v, p.flap_freq_min_hz) for v in speeds)
+    n = round(duration_s / dt)
+    t = np.arange(1, n + 1) * dt
+    v_ref = radius_m * omega_radps
+    chi = omega_radps * t  # course of the clockwise circle from north
+    w = np.array([CrossWind.lateral_mps(x) for x in t])
+    w_along, w_cross = w * np.sin(chi), w * np.cos(chi)
+    va0 = math.hypot(TABLE_II.u_mps, TABLE_II.w_mps)
+    # variables: airspeed v_1..v_n; along error e_k = sum_{j<=k} (v_ref - vg_j) dt
+    lower = sparse.tril(np.ones((n, n)), format="csc") * dt
+    drift = np.cumsum(v_ref - w_along + w_cross**2 / (2.0 * v_ref)) * dt  # e = drift - L v
+    # rate limits on v_k - v_{k-1} (v_0 = the Table II airspeed)
+    diff = sparse.diags([np.ones(n), -np.ones(n - 1)], [0, -1], format="csc")
+    lo = np.r_[va0 - a_down * dt, -a_down * dt * np.ones(n - 1)]
+    hi = np.r_[va0 + a_up * dt, a_up * dt * np.ones(n - 1)]
+    quad = (lower.T @ lower).tocsc()
+    solver = osqp.OSQP()
+    solver.setup(P=sparse.triu(quad, format="csc"), q=-(lower.T @ drift), A=diff, l=lo, u=hi,
+                 verbose=False, eps_abs=1e-7, eps_rel=1e-7, max_iter=200000, polishing=True)
+    v = solver.solve().x
+    e = drift - lower @ v
+    whole = float(np.sqrt(np.mean(e**2)))
+    settled = float(np.sqrt(np.mean(e[t >= settle_s] ** 2)))
+    return whole, settled
 
 
 if __name__ == "__main__":
