@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import signal
 import sys
 from collections.abc import Callable, Iterator
@@ -90,6 +91,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override keys of config/attitude_loop.toml (--setpoint attitude)")
     p.add_argument("--sysid", type=_system_id, default=1, metavar="N",
                    help="our MAVLink system id (default 1, the vehicle's; component 191)")
+    p.add_argument("--cpu", type=int, metavar="N",
+                   help="run on CPU core N only: the control and I/O threads then hand the "
+                        "interpreter lock over on one core (Linux)")
     p.add_argument("--list-controllers", action="store_true", help="print them and exit")
     return p
 
@@ -114,8 +118,21 @@ def _flagged(flag: str, make: Callable[[T], R], value: T) -> R:
         raise ConfigError(f"{flag}: {exc}") from None
 
 
+def _pin(cpu: int | None) -> None:
+    """Pin this process (before any of its threads start) to one core."""
+    if cpu is None:
+        return
+    if not hasattr(os, "sched_setaffinity"):
+        raise ConfigError("--cpu: CPU pinning is not supported on this platform")
+    allowed = sorted(os.sched_getaffinity(0))
+    if cpu not in allowed:
+        raise ConfigError(f"--cpu {cpu}: not one of the cores this process may use {allowed}")
+    os.sched_setaffinity(0, {cpu})
+
+
 def _prepare(args: argparse.Namespace) -> tuple[CompanionSession, Link]:
     """Everything that can be refused at start, before anything is opened or flown."""
+    _pin(args.cpu)
     if args.report is not None:
         check_writable(args.report, "--report")
     controller = _flagged("--controller", make_controller, args.controller)

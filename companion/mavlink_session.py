@@ -9,10 +9,10 @@ Phases:
 2. ask for LOCAL_POSITION_NED and ATTITUDE at `telemetry_rate_hz` (100 Hz: the
    controller steps every 10 ms of vehicle time, as in the in-process flight);
 3. stream a hold setpoint (the current course, airspeed and altitude; in attitude mode
-   the current attitude at trim thrust) on every position sample, and after
-   `offboard_stream_s` of vehicle time ask for OFFBOARD, again until accepted
-   (OffboardRefused after `timeout_s`); the command waits for its ACK on a side thread
-   so that the stream never pauses;
+   the current attitude at trim thrust) at HOLD_RATE_HZ of vehicle time, and after
+   `offboard_stream_s` ask for OFFBOARD, again until accepted (OffboardRefused after
+   `timeout_s`); the command waits for its ACK on a side thread so that the stream
+   never pauses;
 4. fly: the first position sample after the ACK anchors the trajectory (position,
    course, vehicle time); then every new sample goes through the one FlightLoop, and
    with `setpoint="attitude"` through the AttitudeLoop, and out as a setpoint. The
@@ -20,9 +20,14 @@ Phases:
    silence longer than `timeout_s`, when the vehicle leaves OFFBOARD, or on divergence;
 5. hand back: ask for `handback_mode` (AUTO_LOITER) until accepted or `timeout_s`.
 
-The hot path (one position sample -> one setpoint) does no logging, sorting or
+Every sample is flown, in order, so that the controller sees the same 10 ms sequence
+as in-process; when the loop falls behind by more than `max_lag_s` of vehicle time (a
+stall of the machine), the older samples are dropped and count as missed. The main
+thread wakes once per position sample (a subscription to LOCAL_POSITION_NED), not once
+per message. The hot path (one sample -> one setpoint) does no logging, sorting or
 allocation beyond the command itself. Latency is measured on the wall clock from the
-decode of the position sample to the return of link.send. Observers: callables
+decode of the position sample to the return of link.send (a sample decoded in a batch
+behind others waits for them: that wait is in its latency). Observers: callables
 appended to `on_message` (every received message), `on_sample` (state, command,
 tracking sample, latency in us, after the setpoint left) and `on_status` (each vehicle
 HEARTBEAT) - the Zenoh relay hooks in there.
@@ -51,7 +56,9 @@ from mavlink_bridge.telemetry import TelemetryDecoder, VehicleStatus, request_st
 from mavlink_bridge.vocabulary import AttitudeCommand, Command, GuidanceCommand, VehicleState
 
 SETPOINT_MODES = ("velocity", "attitude")
-STREAMED_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE")
+TICK_MESSAGE = "LOCAL_POSITION_NED"
+"""The message that makes a new VehicleState (telemetry.TelemetryDecoder) and a step."""
+STREAMED_MESSAGES = (TICK_MESSAGE, "ATTITUDE")
 """Asked for at the control rate: position ticks the loop, attitude completes the state.
 Airspeed (VFR_HUD) stays at the autopilot's own rate: every received message costs the
 link's I/O thread tens of microseconds, and airspeed changes slowly."""
@@ -91,6 +98,10 @@ class SessionConfig:
     telemetry_rate_hz: float = 100.0
     offboard_stream_s: float = 1.2
     """Vehicle time of setpoint stream before asking for OFFBOARD (PX4 wants > 1 s)."""
+    max_lag_s: float = 0.1
+    """Waiting samples are flown in order (a burst after a stall of the machine) unless
+    they are older than the newest one by more than this (vehicle s): those are dropped
+    and count as missed."""
     handback_mode: str = "AUTO_LOITER"
     status_line: bool = False
     """Refresh a one-line status on stderr (the CLI sets it when stderr is a terminal)."""
@@ -103,6 +114,8 @@ class SessionConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ConfigError(f"{name}: must be a number > 0, got {value!r}")
+        if not 0.0 <= self.max_lag_s <= 10.0:
+            raise ConfigError(f"max_lag_s: must be in [0, 10], got {self.max_lag_s!r}")
         if not 0.0 <= self.offboard_stream_s <= 60.0:
             raise ConfigError(f"offboard_stream_s: must be in [0, 60], got "
                               f"{self.offboard_stream_s!r}")
@@ -154,7 +167,6 @@ class CompanionSession:
         self.on_status: list[Callable[[VehicleStatus], None]] = []
         self._stop = threading.Event()
         self._t_rx = 0.0
-        self._polled_skips = 0
         self._other_mode_beats = 0
         self._rejected_vehicle = 0
         self._rejected_local = 0
@@ -168,33 +180,38 @@ class CompanionSession:
         self._stop.set()
 
     # -- receiving -------------------------------------------------------------------
-    def _poll(self, timeout_s: float) -> VehicleState | None:
-        """The newest position sample that arrives within timeout_s (None: none came).
+    def _poll(self, timeout_s: float) -> list[tuple[VehicleState, float]]:
+        """The position samples that arrived, oldest first, each with the perf_counter
+        of its decoding; waits up to timeout_s for one ([] if none came).
 
-        Older samples of the same batch are skipped (counted); other messages go to the
-        decoder and the observers on the way.
+        Other messages go to the decoder and the observers on the way.
         """
         deadline = time.monotonic() + timeout_s
-        newest = None
-        skipped = 0
-        while newest is None:
-            msgs = self.link.drain()
-            if not msgs:
-                left = deadline - time.monotonic()
-                msg = self.link.recv(timeout_s=min(left, _POLL_S)) if left > 0 else None
-                if msg is None:
-                    if left <= 0 or self._stop.is_set():
-                        return None
-                    continue
-                msgs = [msg]
-            for msg in msgs:
+        tick = self._tick
+        while True:
+            batch = []
+            for msg in self.link.drain():
                 state = self._take(msg)
                 if state is not None:
-                    self._t_rx = time.perf_counter()
-                    skipped += newest is not None
-                    newest = state
-        self._polled_skips = skipped
-        return newest
+                    batch.append((state, time.perf_counter()))
+            if batch:
+                return batch
+            left = deadline - time.monotonic()
+            if left <= 0 or self._stop.is_set():
+                return batch
+            # sleep until the next position sample: one wake-up per tick, not per message;
+            # its copy in the main queue is already there when this returns
+            if tick.get(timeout_s=min(left, _POLL_S)) is not None:
+                while tick.get() is not None:
+                    pass
+
+    def _newest(self, timeout_s: float) -> VehicleState | None:
+        """The newest position sample within timeout_s (outside the flight: none is stepped)."""
+        batch = self._poll(timeout_s)
+        if not batch:
+            return None
+        self._t_rx = batch[-1][1]
+        return batch[-1][0]
 
     def _take(self, msg: Message) -> VehicleState | None:
         for observe in self.on_message:
@@ -230,10 +247,18 @@ class CompanionSession:
     # -- phases ----------------------------------------------------------------------
     def run(self) -> SessionOutcome:
         """Fly the whole session; raises NoHeartbeat, OffboardRefused or Interrupted."""
-        self._wait_heartbeat()
-        self._request_streams()
-        state = self._engage_offboard()
-        return self._fly(state)
+        with self.link.subscribe(TICK_MESSAGE, maxlen=256) as self._tick:
+            self._wait_heartbeat()
+            self._request_streams()
+            # a full collection now, not in flight (~10 ms); what exists now is never
+            # scanned again, so the collections in flight stay short
+            gc.collect()
+            gc.freeze()
+            try:
+                state = self._engage_offboard()
+                return self._fly(state)
+            finally:
+                gc.unfreeze()
 
     def _wait_heartbeat(self) -> None:
         deadline = time.monotonic() + self.config.timeout_s
@@ -262,13 +287,13 @@ class CompanionSession:
         while True:
             if self._stop.is_set():
                 raise Interrupted("stopped before OFFBOARD was accepted")
-            state = self._poll(max(deadline - time.monotonic(), 0.0))
+            state = self._newest(max(deadline - time.monotonic(), 0.0))
             if state is None:
                 raise OffboardRefused(f"OFFBOARD not accepted within {cfg.timeout_s:g} s "
                                       f"({last})")
             if request is not None and request.done:
                 if request.result.accepted:
-                    return self._poll(cfg.timeout_s) or state
+                    return self._newest(cfg.timeout_s) or state
                 last, request = f"last answer {request.result.name}", None
                 next_try = time.monotonic() + _OFFBOARD_RETRY_S
             if state.time_s >= next_hold_s:  # a hold stream at HOLD_RATE_HZ suffices
@@ -309,46 +334,63 @@ class CompanionSession:
         path = self.path.anchored(anchor.north_m, anchor.east_m, anchor.course_rad,
                                   anchor.time_s)
         loop = self.loop = FlightLoop(self.controller, path)
-        attitude = self.attitude_loop
-        if attitude is not None:
-            attitude.reset()
+        if self.attitude_loop is not None:
+            self.attitude_loop.reset()
         self._offboard_seen = False
         tally = _Tally(anchor.time_s, self._period_s)
         status = _StatusLine(cfg.status_line)
         end_s = anchor.time_s + cfg.duration_s - 0.5 * self._period_s
-        state: VehicleState | None = anchor
-        reason = "duration"
-        self._polled_skips = 0  # the anchor's poll was before control
-        gc.collect()
-        gc.freeze()  # what exists now is never scanned again: shorter collections in flight
+        pending = [(anchor, self._t_rx)]
+        reason = ""
         t_wall0 = time.perf_counter()
-        while state is not None and state.time_s < end_s:
-            command = loop.on_state(state)
-            out = attitude.update(state, command) if attitude is not None else command
-            self._send(out)
-            latency_us = (time.perf_counter() - self._t_rx) * 1e6
-            tally.add(state.time_s, latency_us, self._polled_skips)
-            for observe in self.on_sample:
-                observe(state, out, loop.last, latency_us)  # type: ignore[arg-type]
-            status.show(state.time_s - anchor.time_s, loop.last, latency_us, tally.missed)
-            reason = self._why_stop(loop)
-            if reason:
+        while not reason:
+            if not pending:
+                reason = "telemetry lost"
                 break
-            state = self._poll(cfg.timeout_s)
-            reason = "telemetry lost" if state is None else "duration"
+            if pending[-1][0].time_s - pending[0][0].time_s > cfg.max_lag_s:
+                pending = self._catch_up(pending, tally)
+            for state, t_rx in pending:
+                if state.time_s >= end_s:
+                    reason = "duration"
+                    break
+                self._step(loop, state, t_rx, tally)
+                status.show(state.time_s - anchor.time_s, loop.last, tally)
+                reason = self._why_stop(loop)
+                if reason:
+                    break
+            else:
+                pending = self._poll(cfg.timeout_s)
         wall_s = time.perf_counter() - t_wall0
-        gc.unfreeze()
         status.close()
         if reason == "duration":
             tally.end(anchor.time_s + cfg.duration_s)
-        last = self.decoder.state
-        sim_s = (last.time_s if last is not None else anchor.time_s) - anchor.time_s
+        sim_s = tally.last_s + self._period_s - anchor.time_s  # the time the steps flew
         handback = self._hand_back()
         return SessionOutcome(
             result_of(loop, wall_s, sim_s), reason, handback, tuple(tally.latencies_us),
             tally.missed, tally.skipped, self._rejected_vehicle + self._rejected_local,
             tuple(self._reasons), anchor, self.target,
             {n: r.name for n, r in self.stream_results.items()})
+
+    def _catch_up(self, pending: list[tuple[VehicleState, float]],
+                  tally: _Tally) -> list[tuple[VehicleState, float]]:
+        """Drop the samples too far behind the newest (they count as missed)."""
+        oldest_s = pending[-1][0].time_s - self.config.max_lag_s - 1e-9
+        kept = [p for p in pending if p[0].time_s >= oldest_s]
+        tally.skipped += len(pending) - len(kept)
+        return kept
+
+    def _step(self, loop: FlightLoop, state: VehicleState, t_rx: float,
+              tally: _Tally) -> None:
+        """The hot path: sample -> controller (-> attitude loop) -> setpoint out."""
+        command = loop.on_state(state)
+        attitude = self.attitude_loop
+        out = attitude.update(state, command) if attitude is not None else command
+        self._send(out)
+        latency_us = (time.perf_counter() - t_rx) * 1e6
+        tally.add(state.time_s, latency_us)
+        for observe in self.on_sample:
+            observe(state, out, loop.last, latency_us)  # type: ignore[arg-type]
 
     def _why_stop(self, loop: FlightLoop) -> str:
         """Why the flight must end after this sample ('' to go on)."""
@@ -386,12 +428,13 @@ class _Tally:
         self.period_s = period_s
         self.last_s = anchor_s - period_s
         self.latencies_us: list[float] = []
+        self.last_latency_us = 0.0
         self.missed = self.skipped = 0
 
-    def add(self, time_s: float, latency_us: float, skipped: int) -> None:
-        """One stepped sample; `skipped` older ones of its batch were not stepped."""
+    def add(self, time_s: float, latency_us: float) -> None:
+        """One stepped sample."""
         self.latencies_us.append(latency_us)
-        self.skipped += skipped
+        self.last_latency_us = latency_us
         gap = time_s - self.last_s
         if gap > GAP_FACTOR * self.period_s:
             self.missed += max(1, round(gap / self.period_s) - 1)
@@ -452,8 +495,7 @@ class _StatusLine:
         self._next = 0.0
         self._shown = False
 
-    def show(self, t_s: float, sample: TrackingSample | None, latency_us: float,
-             missed: int) -> None:
+    def show(self, t_s: float, sample: TrackingSample | None, tally: _Tally) -> None:
         if not self.enabled:
             return
         now = time.monotonic()
@@ -462,8 +504,8 @@ class _StatusLine:
         self._next = now + 0.25
         self._shown = True
         self._err.write(f"\r t {t_s:7.1f} s  error {sample.error_m:7.2f} m  cross-track "
-                        f"{sample.xtrack_m:6.2f} m  latency {latency_us:6.0f} us  "
-                        f"missed {missed}  ")
+                        f"{sample.xtrack_m:6.2f} m  latency {tally.last_latency_us:6.0f} us  "
+                        f"missed {tally.missed}  ")
         self._err.flush()
 
     def close(self) -> None:

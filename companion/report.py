@@ -2,7 +2,8 @@
 
 Keys of the JSON (NaN is written as null):
     controller, trajectory, setpoint   what flew (registry name, trajectory, mode)
-    sim_s                              vehicle time flown from the anchor sample (s)
+    sim_s                              vehicle time flown from the anchor sample to one
+                                       period after the last sample stepped (s)
     rmse_m, xtrack_rmse_m, max_err_m   flight-loop scores (companion.flight_loop)
     latency_us_median, latency_us_p99  position sample decoded -> setpoint sent (wall)
     steps                              samples the controller stepped on

@@ -11,6 +11,7 @@ silent, or fall back to AUTO_LOITER at given vehicle times. It records what it g
 from __future__ import annotations
 
 import math
+import os
 import signal
 import socket
 import subprocess
@@ -220,14 +221,26 @@ def stop_process(proc: subprocess.Popen[str]) -> None:
     proc.communicate(timeout=10)
 
 
-def start_fw_sim(companion_port: int, speedup: float = 20.0,
-                 *extra: str) -> subprocess.Popen[str]:
-    """fw-sim sending to udpout 127.0.0.1:companion_port, on a free TCP port."""
+def two_cores() -> tuple[int, int] | None:
+    """Two cores this process may use (autopilot and companion are separate boards in
+    the air; here each gets a core of its own), or None on a single core or no Linux."""
+    if not hasattr(os, "sched_getaffinity"):
+        return None
+    cores = sorted(os.sched_getaffinity(0))
+    return (cores[-1], cores[-2]) if len(cores) >= 2 else None
+
+
+def start_fw_sim(companion_port: int, speedup: float = 20.0, *extra: str,
+                 cpu: int | None = None) -> subprocess.Popen[str]:
+    """fw-sim sending to udpout 127.0.0.1:companion_port, on a free TCP port (and on
+    core `cpu` only, if given)."""
     tcp = free_port(socket.SOCK_STREAM)
-    return subprocess.Popen(
-        [sys.executable, "-m", "sim_vehicle.cli", "--out", f"udpout:127.0.0.1:{companion_port}",
-         "--tcp", f"127.0.0.1:{tcp}", "--speedup", f"{speedup:g}", *extra],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    args = ["--out", f"udpout:127.0.0.1:{companion_port}", "--tcp", f"127.0.0.1:{tcp}",
+            "--speedup", f"{speedup:g}", *extra]
+    pin = "" if cpu is None else f"os.sched_setaffinity(0, {{{cpu}}}); "
+    code = f"import os, sys; {pin}from sim_vehicle.cli import main; sys.exit(main({args!r}))"
+    return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
 
 
 def stop_gently(proc: subprocess.Popen[str]) -> tuple[str, str]:
@@ -275,12 +288,14 @@ class Resumed:
         return self.firmware.vehicle.step(command)
 
 
-def fly_like_report(report: dict, *, attitude: bool = False) -> FlightResult:
-    """The report's scenario in-process: same controller, trajectory, anchor and length."""
+def fly_like_report(report: dict, *, attitude: bool = False,
+                    duration_s: float | None = None) -> FlightResult:
+    """The report's scenario in-process: same controller, trajectory and anchor, for
+    duration_s (default: the report's sim_s)."""
     vehicle = Resumed(report["anchor"]["time_s"])
     s = vehicle.reset()
     path = load_trajectory(report["trajectory"]).anchored(s.north_m, s.east_m, s.course_rad,
                                                           s.time_s)
     loop = FlightLoop(make_controller(report["controller"]), path)
     flown = AttitudeFlown(vehicle, AttitudeLoop()) if attitude else vehicle
-    return fly_in_process(flown, loop, report["sim_s"])
+    return fly_in_process(flown, loop, report["sim_s"] if duration_s is None else duration_s)
