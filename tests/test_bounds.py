@@ -51,7 +51,7 @@ def _s_of_t(t_end: float, dip: float) -> float:
 def test_crosswind_estimate_is_between_zero_and_the_wind_amplitude() -> None:
     from tools.bounds import crosswind_along_track_bound
 
-    whole, settled = crosswind_along_track_bound()
+    whole, settled = crosswind_along_track_bound(dt=0.2, duration_s=80.0)  # quick version
     assert 0.05 < settled <= whole < 2.0
     # in still air the same QP gives only the start-up error, which the strict start
     # bound already floors

@@ -142,19 +142,22 @@ def crosswind_along_track_bound(params: AirframeParams | None = None, radius_m: 
     w = np.array([CrossWind.lateral_mps(x) for x in t])
     w_along, w_cross = w * np.sin(chi), w * np.cos(chi)
     va0 = math.hypot(TABLE_II.u_mps, TABLE_II.w_mps)
-    # variables: airspeed v_1..v_n; along error e_k = sum_{j<=k} (v_ref - vg_j) dt
-    lower = sparse.tril(np.ones((n, n)), format="csc") * dt
-    drift = np.cumsum(v_ref - w_along + w_cross**2 / (2.0 * v_ref)) * dt  # e = drift - L v
-    # rate limits on v_k - v_{k-1} (v_0 = the Table II airspeed)
+    # variables x = [v_1..v_n, e_1..e_n]: airspeed and along-track error, with
+    # e_k = e_{k-1} + dt (c_k - v_k) (c = reference speed less the wind's help) and
+    # rate limits on v_k - v_{k-1} (v_0 = the Table II airspeed); minimise sum e^2
+    c = v_ref - w_along + w_cross**2 / (2.0 * v_ref)
+    eye = sparse.identity(n, format="csc")
     diff = sparse.diags([np.ones(n), -np.ones(n - 1)], [0, -1], format="csc")
-    lo = np.r_[va0 - a_down * dt, -a_down * dt * np.ones(n - 1)]
-    hi = np.r_[va0 + a_up * dt, a_up * dt * np.ones(n - 1)]
-    quad = (lower.T @ lower).tocsc()
+    zero = sparse.csc_matrix((n, n))
+    a_mat = sparse.vstack([sparse.hstack([diff, zero]), sparse.hstack([dt * eye, diff])],
+                          format="csc")
+    lo = np.r_[va0 - a_down * dt, -a_down * dt * np.ones(n - 1), dt * c]
+    hi = np.r_[va0 + a_up * dt, a_up * dt * np.ones(n - 1), dt * c]
+    quad = sparse.block_diag([zero, eye], format="csc")
     solver = osqp.OSQP()
-    solver.setup(P=sparse.triu(quad, format="csc"), q=-(lower.T @ drift), A=diff, l=lo, u=hi,
-                 verbose=False, eps_abs=1e-7, eps_rel=1e-7, max_iter=200000, polishing=True)
-    v = solver.solve().x
-    e = drift - lower @ v
+    solver.setup(P=quad, q=np.zeros(2 * n), A=a_mat, l=lo, u=hi, verbose=False,
+                 eps_abs=1e-5, eps_rel=1e-5, max_iter=50000, polishing=True)
+    e = solver.solve().x[n:]
     whole = float(np.sqrt(np.mean(e**2)))
     settled = float(np.sqrt(np.mean(e[t >= settle_s] ** 2)))
     return whole, settled
