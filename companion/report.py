@@ -11,7 +11,8 @@ Keys of the JSON (NaN is written as null):
                                        1.5 expected periods counts the periods missing
     rejected_setpoints                 vehicle STATUSTEXT "rejected" + ones not encoded
 plus: rmse_settled_m, compute_us_median/p99, wall_s, end_reason, handback,
-skipped_samples, reject_reasons, anchor (the vehicle state the trajectory started
+skipped_samples (received but dropped: more than max_lag_s behind the newest; they are
+among the missed), reject_reasons, anchor (the vehicle state the trajectory started
 from), target (system, component), streams (the answer to each stream-rate request).
 """
 

@@ -177,6 +177,7 @@ def test_bad_connection_string_exits_2_naming_it() -> None:
     (["--duration", "-1"], "--duration"),
     (["--timeout", "nan"], "--timeout"),
     (["--sysid", "300"], "--sysid"),
+    (["--cpu", "4096"], "--cpu 4096"),
     (["--report", "/no/such/dir/r.json"], "--report"),
     (["--setpoint", "attitude", "--attitude-gains", "{bad}"], "course_kpp"),
     (["--bogus"], "--bogus"),
