@@ -23,7 +23,7 @@ import math
 import pathlib
 from dataclasses import dataclass, fields
 
-from companion.controllers.base import measured_airspeed
+from companion.controllers.base import clamp, measured_airspeed
 from mavlink_bridge.errors import ConfigError
 from mavlink_bridge.vocabulary import AttitudeCommand, GuidanceCommand, VehicleState, wrap_pi
 
@@ -110,10 +110,6 @@ def load_attitude_gains(path: str | pathlib.Path | None = None) -> AttitudeLoopG
         raise ConfigError(f"attitude gains: {exc}") from None
 
 
-def _sat(x: float, lo: float, hi: float) -> float:
-    return lo if x < lo else hi if x > hi else x
-
-
 def _may_integrate(unsat: float, lo: float, hi: float, err: float) -> bool:
     """Conditional integration: only while unsaturated, or when it unwinds saturation."""
     return lo < unsat < hi or (unsat >= hi and err < 0.0) or (unsat <= lo and err > 0.0)
@@ -140,7 +136,7 @@ class AttitudeLoop:
         if self._t_last is None:
             dt = g.sample_period_s
         else:
-            dt = _sat(state.time_s - self._t_last, 1e-6, g.dt_max_s)
+            dt = clamp(state.time_s - self._t_last, 1e-6, g.dt_max_s)
         self._t_last = state.time_s
         roll = self._course(wrap_pi(command.course_rad - state.course_rad), dt)
         pitch = self._altitude(command.altitude_m - state.altitude_m, dt)
@@ -151,15 +147,15 @@ class AttitudeLoop:
         g, lim = self.gains, self._roll_max
         if _may_integrate(g.course_kp * err + g.course_ki * self._course_int, -lim, lim, err):
             self._course_int += dt * err
-        return _sat(g.course_kp * err + g.course_ki * self._course_int, -lim, lim)
+        return clamp(g.course_kp * err + g.course_ki * self._course_int, -lim, lim)
 
     def _altitude(self, err: float, dt: float) -> float:
         g, lim = self.gains, self._pitch_max
         unsat = g.trim_pitch_rad + g.altitude_kp * err + g.altitude_ki * self._alt_int
         if _may_integrate(unsat, -lim, lim, err):
-            self._alt_int = _sat(self._alt_int + dt * err, -g.altitude_int_max_ms,
+            self._alt_int = clamp(self._alt_int + dt * err, -g.altitude_int_max_ms,
                                  g.altitude_int_max_ms)
-        return _sat(g.trim_pitch_rad + g.altitude_kp * err + g.altitude_ki * self._alt_int,
+        return clamp(g.trim_pitch_rad + g.altitude_kp * err + g.altitude_ki * self._alt_int,
                     -lim, lim)
 
     def _airspeed(self, err: float, dt: float) -> float:
@@ -167,5 +163,5 @@ class AttitudeLoop:
         unsat = g.trim_thrust + g.airspeed_kp * err + g.airspeed_ki * self._speed_int
         if _may_integrate(unsat, g.thrust_min, g.thrust_max, err):
             self._speed_int += dt * err
-        return _sat(g.trim_thrust + g.airspeed_kp * err + g.airspeed_ki * self._speed_int,
+        return clamp(g.trim_thrust + g.airspeed_kp * err + g.airspeed_ki * self._speed_int,
                     g.thrust_min, g.thrust_max)

@@ -38,13 +38,7 @@ from mavlink_bridge.telemetry import (
 from mavlink_bridge.vocabulary import AttitudeCommand, GuidanceCommand, VehicleState
 from sim_vehicle.firmware import Firmware
 from sim_vehicle.vehicle import SimVehicle
-
-
-def free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    """A port nobody on 127.0.0.1 uses right now (bind port 0, read it, release it)."""
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tests.bridge_support import free_port
 
 
 @dataclass

@@ -14,10 +14,10 @@ import pytest
 
 from companion import cli
 from mavlink_bridge import ids
+from tests.bridge_support import free_port
 from tests.companion_support import (
     Script,
     ScriptedAutopilot,
-    free_port,
     run_companion,
     start_companion,
     stop_process,

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import pytest
 
+from tests.bridge_support import free_port
 from tests.companion_support import (
     fly_like_report,
-    free_port,
     run_companion,
     start_fw_sim,
     stop_gently,
