@@ -21,13 +21,14 @@ Phases:
 5. hand back: ask for `handback_mode` (AUTO_LOITER) until accepted or `timeout_s`.
 
 Every sample is flown, in order, so that the controller sees the same 10 ms sequence
-as in-process; when the loop falls behind by more than `max_lag_s` of vehicle time (a
-stall of the machine), the older samples are dropped and count as missed. The main
-thread wakes once per position sample (a subscription to LOCAL_POSITION_NED), not once
-per message. The hot path (one sample -> one setpoint) does no logging, sorting or
+as in-process; after a stall (of this machine, or of the autopilot that then sends a
+burst) the waiting samples are flown one after the other and counted late; those more
+than `max_lag_s` behind the newest are dropped and count as missed. The main thread
+wakes once per position sample (a subscription to LOCAL_POSITION_NED), not once per
+message. The hot path (one sample -> one setpoint) does no logging, sorting or
 allocation beyond the command itself. Latency is measured on the wall clock from the
-decode of the position sample to the return of link.send (a sample decoded in a batch
-behind others waits for them: that wait is in its latency). Observers: callables
+decode of the position sample (each is decoded when its turn comes) to the return of
+link.send. Observers: callables
 appended to `on_message` (every received message), `on_sample` (state, command,
 tracking sample, latency in us, after the setpoint left) and `on_status` (each vehicle
 HEARTBEAT) - the Zenoh relay hooks in there.
@@ -40,7 +41,7 @@ import math
 import re
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 from companion.attitude_loop import AttitudeLoop
@@ -98,10 +99,10 @@ class SessionConfig:
     telemetry_rate_hz: float = 100.0
     offboard_stream_s: float = 1.2
     """Vehicle time of setpoint stream before asking for OFFBOARD (PX4 wants > 1 s)."""
-    max_lag_s: float = 0.1
-    """Waiting samples are flown in order (a burst after a stall of the machine) unless
-    they are older than the newest one by more than this (vehicle s): those are dropped
-    and count as missed."""
+    max_lag_s: float = 0.5
+    """Waiting samples are flown in order (a burst after a stall of either machine) unless
+    they are older than the newest one by more than this (vehicle s; half of PX4's
+    default setpoint-loss timeout): those are dropped and count as missed."""
     handback_mode: str = "AUTO_LOITER"
     status_line: bool = False
     """Refresh a one-line status on stderr (the CLI sets it when stderr is a terminal)."""
@@ -133,6 +134,8 @@ class SessionOutcome:
     latencies_us: tuple[float, ...]
     missed_steps: int
     skipped_samples: int
+    late_samples: int
+    """Samples flown while a newer one was already waiting (catching up)."""
     rejected_setpoints: int
     reject_reasons: tuple[str, ...]
     anchor: VehicleState
@@ -180,25 +183,21 @@ class CompanionSession:
         self._stop.set()
 
     # -- receiving -------------------------------------------------------------------
-    def _poll(self, timeout_s: float) -> list[tuple[VehicleState, float]]:
-        """The position samples that arrived, oldest first, each with the perf_counter
-        of its decoding; waits up to timeout_s for one ([] if none came).
-
-        Other messages go to the decoder and the observers on the way.
-        """
+    def _poll(self, timeout_s: float) -> list[Message]:
+        """What arrived, oldest first, as soon as it holds a position sample; after
+        timeout_s (or stop()) whatever came, maybe nothing."""
         deadline = time.monotonic() + timeout_s
         tick = self._tick
+        msgs: list[Message] = []
         while True:
-            batch = []
-            for msg in self.link.drain():
-                state = self._take(msg)
-                if state is not None:
-                    batch.append((state, time.perf_counter()))
-            if batch:
-                return batch
+            got = self.link.drain()
+            if got:
+                msgs += got
+                if any(m.get_type() == TICK_MESSAGE for m in got):
+                    return msgs
             left = deadline - time.monotonic()
             if left <= 0 or self._stop.is_set():
-                return batch
+                return msgs
             # sleep until the next position sample: one wake-up per tick, not per message;
             # its copy in the main queue is already there when this returns
             if tick.get(timeout_s=min(left, _POLL_S)) is not None:
@@ -207,11 +206,39 @@ class CompanionSession:
 
     def _newest(self, timeout_s: float) -> VehicleState | None:
         """The newest position sample within timeout_s (outside the flight: none is stepped)."""
-        batch = self._poll(timeout_s)
-        if not batch:
-            return None
-        self._t_rx = batch[-1][1]
-        return batch[-1][0]
+        newest = None
+        for msg in self._poll(timeout_s):
+            state = self._take(msg)
+            if state is not None:
+                newest, self._t_rx = state, time.perf_counter()
+        return newest
+
+    def _samples(self, first: VehicleState, tally: _Tally) -> Iterator[tuple[VehicleState,
+                                                                           float]]:
+        """The samples to fly, in order, each with the perf_counter of its decoding: the
+        anchor, then every new one; ends at a silence of timeout_s (or stop()).
+
+        Samples are decoded as they are flown, so the latency of one flown from a backlog
+        does not hold the time spent on those before it (they are counted `late`); one
+        more than max_lag_s behind the newest that arrived is dropped (counted skipped).
+        """
+        yield first, self._t_rx
+        lag_ms = self.config.max_lag_s * 1000.0
+        while True:
+            msgs = self._poll(self.config.timeout_s)
+            stamps = [m.time_boot_ms for m in msgs if m.get_type() == TICK_MESSAGE]
+            if not stamps:
+                return
+            newest_s, oldest_s = stamps[-1] / 1000.0, (stamps[-1] - lag_ms) / 1000.0 - 1e-9
+            for msg in msgs:
+                state = self._take(msg)
+                if state is None:
+                    continue
+                if state.time_s < oldest_s:
+                    tally.skipped += 1
+                    continue
+                tally.late += state.time_s < newest_s
+                yield state, time.perf_counter()
 
     def _take(self, msg: Message) -> VehicleState | None:
         for observe in self.on_message:
@@ -269,7 +296,7 @@ class CompanionSession:
             if left <= 0:
                 raise NoHeartbeat(f"no autopilot heartbeat on {', '.join(self.link.urls)} "
                                   f"within {self.config.timeout_s:g} s")
-            self._poll(min(left, _POLL_S))
+            self._newest(min(left, _POLL_S))
         self.target = Target(self.status.system_id, self.status.component_id)
 
     def _request_streams(self) -> None:
@@ -340,26 +367,19 @@ class CompanionSession:
         tally = _Tally(anchor.time_s, self._period_s)
         status = _StatusLine(cfg.status_line)
         end_s = anchor.time_s + cfg.duration_s - 0.5 * self._period_s
-        pending = [(anchor, self._t_rx)]
         reason = ""
         t_wall0 = time.perf_counter()
-        while not reason:
-            if not pending:
-                reason = "telemetry lost"
+        for state, t_rx in self._samples(anchor, tally):
+            if state.time_s >= end_s:
+                reason = "duration"
                 break
-            if pending[-1][0].time_s - pending[0][0].time_s > cfg.max_lag_s:
-                pending = self._catch_up(pending, tally)
-            for state, t_rx in pending:
-                if state.time_s >= end_s:
-                    reason = "duration"
-                    break
-                self._step(loop, state, t_rx, tally)
-                status.show(state.time_s - anchor.time_s, loop.last, tally)
-                reason = self._why_stop(loop)
-                if reason:
-                    break
-            else:
-                pending = self._poll(cfg.timeout_s)
+            self._step(loop, state, t_rx, tally)
+            status.show(state.time_s - anchor.time_s, loop.last, tally)
+            reason = self._why_stop(loop)
+            if reason:
+                break
+        else:
+            reason = "stopped" if self._stop.is_set() else "telemetry lost"
         wall_s = time.perf_counter() - t_wall0
         status.close()
         if reason == "duration":
@@ -368,17 +388,10 @@ class CompanionSession:
         handback = self._hand_back()
         return SessionOutcome(
             result_of(loop, wall_s, sim_s), reason, handback, tuple(tally.latencies_us),
-            tally.missed, tally.skipped, self._rejected_vehicle + self._rejected_local,
+            tally.missed, tally.skipped, tally.late,
+            self._rejected_vehicle + self._rejected_local,
             tuple(self._reasons), anchor, self.target,
             {n: r.name for n, r in self.stream_results.items()})
-
-    def _catch_up(self, pending: list[tuple[VehicleState, float]],
-                  tally: _Tally) -> list[tuple[VehicleState, float]]:
-        """Drop the samples too far behind the newest (they count as missed)."""
-        oldest_s = pending[-1][0].time_s - self.config.max_lag_s - 1e-9
-        kept = [p for p in pending if p[0].time_s >= oldest_s]
-        tally.skipped += len(pending) - len(kept)
-        return kept
 
     def _step(self, loop: FlightLoop, state: VehicleState, t_rx: float,
               tally: _Tally) -> None:
@@ -429,7 +442,7 @@ class _Tally:
         self.last_s = anchor_s - period_s
         self.latencies_us: list[float] = []
         self.last_latency_us = 0.0
-        self.missed = self.skipped = 0
+        self.missed = self.skipped = self.late = 0
 
     def add(self, time_s: float, latency_us: float) -> None:
         """One stepped sample."""

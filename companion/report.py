@@ -7,12 +7,13 @@ Keys of the JSON (NaN is written as null):
     rmse_m, xtrack_rmse_m, max_err_m   flight-loop scores (companion.flight_loop)
     latency_us_median, latency_us_p99  position sample decoded -> setpoint sent (wall)
     steps                              samples the controller stepped on
-    missed_steps                       samples lost or skipped: a gap of more than
+    missed_steps                       samples lost or dropped: a gap of more than
                                        1.5 expected periods counts the periods missing
     rejected_setpoints                 vehicle STATUSTEXT "rejected" + ones not encoded
 plus: rmse_settled_m, compute_us_median/p99, wall_s, end_reason, handback,
 skipped_samples (received but dropped: more than max_lag_s behind the newest; they are
-among the missed), reject_reasons, anchor (the vehicle state the trajectory started
+among the missed), late_samples (flown while a newer one was already waiting: the loop
+was catching up), reject_reasons, anchor (the vehicle state the trajectory started
 from), target (system, component), streams (the answer to each stream-rate request).
 """
 
@@ -63,6 +64,7 @@ class FlightReport:
     end_reason: str
     handback: str
     skipped_samples: int
+    late_samples: int
     reject_reasons: tuple[str, ...]
     anchor: dict[str, float]
     target: tuple[int, int]
@@ -80,8 +82,8 @@ class FlightReport:
             f"  position RMSE {self.rmse_m:.3f} m (after 20 s {self.rmse_settled_m:.3f} m), "
             f"cross-track RMSE {self.xtrack_rmse_m:.3f} m, max error {self.max_err_m:.3f} m\n"
             f"  latency median {self.latency_us_median:.0f} us, p99 "
-            f"{self.latency_us_p99:.0f} us; steps {self.steps}, missed {self.missed_steps}, "
-            f"rejected setpoints {self.rejected_setpoints}")
+            f"{self.latency_us_p99:.0f} us; steps {self.steps} ({self.late_samples} late), "
+            f"missed {self.missed_steps}, rejected setpoints {self.rejected_setpoints}")
 
 
 def build_report(outcome: SessionOutcome, controller: str, trajectory: str,
@@ -101,6 +103,7 @@ def build_report(outcome: SessionOutcome, controller: str, trajectory: str,
         rmse_settled_m=r.rmse_settled_m, compute_us_median=r.compute_us_median,
         compute_us_p99=r.compute_us_p99, wall_s=r.wall_s, end_reason=outcome.end_reason,
         handback=outcome.handback, skipped_samples=outcome.skipped_samples,
+        late_samples=outcome.late_samples,
         reject_reasons=outcome.reject_reasons, anchor=anchor,
         target=(outcome.target.system_id, outcome.target.component_id),
         streams=dict(outcome.streams))

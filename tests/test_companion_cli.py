@@ -65,6 +65,7 @@ def test_flight_retries_offboard_then_flies_and_hands_back(autopilot, tmp_path) 
     assert 9.0 < rep["sim_s"] <= 10.0 + 1e-9  # to one period after the last step
     # every 10 ms period of the flight is either a controller step or counted missed
     assert rep["steps"] + rep["missed_steps"] == 1000
+    assert rep["missed_steps"] == rep["skipped_samples"]  # nothing lost on the wire
     assert rep["anchor"]["course_rad"] == pytest.approx(0.0, abs=1e-6)  # flying north
     assert rep["rmse_m"] < 5.0 and rep["rejected_setpoints"] == 0
 
@@ -84,8 +85,8 @@ def test_lost_position_samples_count_as_missed_steps(autopilot, tmp_path) -> Non
     _, port = autopilot
     rc, rep, err = _fly(port, tmp_path, "--duration", "5")
     assert rc == 0, err
-    # the 5 never sent, plus any the loop skipped to catch up (none on an idle machine)
-    assert rep["missed_steps"] >= 5
+    # the 5 never sent (plus any dropped for being > max_lag_s behind: none normally)
+    assert rep["missed_steps"] - rep["skipped_samples"] == 5, rep
     assert rep["steps"] + rep["missed_steps"] == 500
 
 

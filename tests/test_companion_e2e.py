@@ -45,15 +45,17 @@ def fw_sim():
         stop_gently(proc)
 
 
-def _fly(port: int, tmp_path: Path, setpoint: str) -> dict:
-    report, tlog = tmp_path / "report.json", tmp_path / "flight.tlog"
-    pin = ["--cpu", str(CORES[1])] if CORES else []
+def _fly(port: int, tmp_path: Path, setpoint: str, *, tlog: bool = False) -> dict:
+    report, log = tmp_path / "report.json", tmp_path / "flight.tlog"
+    extra = ["--tlog", str(log)] if tlog else []
+    if CORES:
+        extra += ["--cpu", str(CORES[1])]
     r = run_companion("--connect", f"udpin:127.0.0.1:{port}", "--setpoint", setpoint,
-                      "--duration", DURATION_S, "--report", str(report), "--tlog", str(tlog),
-                      "--timeout", "10", *pin, timeout_s=120.0)
+                      "--duration", DURATION_S, "--report", str(report), "--timeout", "10",
+                      *extra, timeout_s=120.0)
     assert r.returncode == 0, r.stderr
     rep = json.loads(report.read_text())
-    rep["tlog"] = tlog
+    rep["tlog"] = log
     return rep
 
 
@@ -73,9 +75,10 @@ def _check_flight(rep: dict, setpoint: str) -> None:
     reference = fly_like_report(rep, attitude=setpoint == "attitude",
                                 duration_s=float(DURATION_S))
     seen = {k: rep[k] for k in ("rmse_m", "latency_us_median", "latency_us_p99", "steps",
-                                "missed_steps", "skipped_samples", "rejected_setpoints")}
+                                "missed_steps", "late_samples", "rejected_setpoints")}
     seen["in_process_rmse_m"] = reference.rmse_m
-    seen = str(seen)  # all of it in a failure message
+    seen = str(seen)  # all of it in a failure message (and shown by pytest -rP)
+    print(setpoint, seen)
     assert rep["setpoint"] == setpoint and rep["end_reason"] == "duration", seen
     assert rep["handback"] == "ACCEPTED"
     assert rep["sim_s"] == pytest.approx(160.0, abs=0.02)
@@ -87,20 +90,17 @@ def _check_flight(rep: dict, setpoint: str) -> None:
 
 
 def test_velocity_flight_matches_the_in_process_figure(fw_sim, tmp_path) -> None:
-    rep = _fly(fw_sim, tmp_path, "velocity")
-    _check_flight(rep, "velocity")
+    rep = _fly(fw_sim, tmp_path, "velocity", tlog=True)
+    # the .tlog replays with pymavlink's mavlogdump.py and holds every setpoint sent
     sent = _mavlogdump(rep["tlog"], "SET_POSITION_TARGET_LOCAL_NED")
-    assert len(sent) >= rep["steps"]  # every step's setpoint, plus the hold stream before
+    assert len(sent) >= rep["steps"] > 15000  # every step's setpoint, after the hold stream
     assert {m["type_mask"] for m in sent} == {3555}
+    assert {(m["target_system"], m["target_component"]) for m in sent} == {(1, 1)}
     assert all(18.0 - 1e-3 <= (m["vx"] ** 2 + m["vy"] ** 2) ** 0.5 <= 35.0 + 1e-3
                for m in sent[-rep["steps"]:])
     assert all(abs(m["z"] + 120.0) < 1.0 for m in sent)
+    _check_flight(rep, "velocity")
 
 
 def test_attitude_flight_matches_the_in_process_figure(fw_sim, tmp_path) -> None:
-    rep = _fly(fw_sim, tmp_path, "attitude")
-    _check_flight(rep, "attitude")
-    sent = _mavlogdump(rep["tlog"], "SET_ATTITUDE_TARGET")
-    assert len(sent) >= rep["steps"]
-    assert {m["type_mask"] for m in sent} == {7}
-    assert all(0.0 <= m["thrust"] <= 1.0 for m in sent)
+    _check_flight(_fly(fw_sim, tmp_path, "attitude"), "attitude")

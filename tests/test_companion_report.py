@@ -22,7 +22,7 @@ def _outcome(latencies: tuple[float, ...]) -> SessionOutcome:
                           wall_s=8.0, sim_s=160.0, steps=16000, diverged=False)
     anchor = VehicleState(66.83, -149.4, 136.1, -120.0, 3.0, -24.8, 0.0, 0.42, 0.08, -1.5,
                           airspeed_mps=25.0)
-    return SessionOutcome(result, "duration", "ACCEPTED", latencies, 0, 0, 3,
+    return SessionOutcome(result, "duration", "ACCEPTED", latencies, 0, 0, 12, 3,
                           ("setpoint rejected: x",), anchor, Target(1, 1),
                           {"LOCAL_POSITION_NED": "ACCEPTED"})
 
@@ -51,6 +51,7 @@ def test_report_json_has_the_documented_keys_and_no_nan(tmp_path) -> None:
     assert data["latency_us_median"] == 310.0 and data["latency_us_p99"] == 2500.0
     assert data["rmse_settled_m"] is None  # NaN -> null
     assert data["rejected_setpoints"] == 3 and data["steps"] == 16000
+    assert data["late_samples"] == 12
     assert data["anchor"]["time_s"] == 66.83
     assert data["streams"] == {"LOCAL_POSITION_NED": "ACCEPTED"}
     assert data["anchor"]["course_rad"] == pytest.approx(math.atan2(-24.8, 3.0))
