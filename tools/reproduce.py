@@ -134,7 +134,8 @@ def main(argv: list[str] | None = None) -> int:
         scenarios = _scenarios(args)
         for s in scenarios:
             parse_wind(s.wind)
-        gains = load_gains(args.gains) if args.gains else load_gains()
+        for name in controllers:  # refuse a bad gains file before flying anything
+            load_gains(args.gains, controller=name)
         if args.plot:
             from tools import plots
     except (FwUavError, ImportError) as exc:
@@ -148,7 +149,8 @@ def main(argv: list[str] | None = None) -> int:
                 sys.stderr.write(f"\rfw-reproduce: {scenario.name} / {name} ...   ")
                 sys.stderr.flush()
             run = fly(name, load_trajectory(scenario.trajectory), scenario.wind,
-                      args.duration, gains, keep_samples=bool(args.plot), seed=args.seed)
+                      args.duration, load_gains(args.gains, controller=name),
+                      keep_samples=bool(args.plot), seed=args.seed)
             run.scenario = scenario.name
             runs.append(run)
         if sys.stderr.isatty():

@@ -178,7 +178,7 @@ def make_controller(name: str, gains: Gains | None = None) -> Controller:
     if name not in _REGISTRY:
         raise ConfigError(f"controller {name!r}: unknown (expected one of "
                           f"{', '.join(_REGISTRY)})")
-    return _REGISTRY[name](gains if gains is not None else load_gains())
+    return _REGISTRY[name](gains if gains is not None else load_gains(controller=name))
 
 
 def _load_all() -> None:

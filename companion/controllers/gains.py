@@ -201,8 +201,20 @@ class Gains:
     mpc: MpcGains
 
 
-def load_gains(path: str | pathlib.Path | None = None) -> Gains:
-    """The project's gains, with the keys of `path` (if given) replacing theirs."""
+SHARED_SECTIONS = ("ppd", "mfpc")
+"""Sections several controllers read; a controller's own values of them live in
+sub-tables of its section, e.g. [mfpc_l1.mfpc], so tuning one never retunes another."""
+
+CONTROLLER_SECTIONS = {"pid": "pid", "mfac": "mfac", "mfpc-pd": "mfpc_pd",
+                       "mfpc-l1": "mfpc_l1", "mpc": "mpc"}
+
+
+def load_gains(path: str | pathlib.Path | None = None, controller: str | None = None) -> Gains:
+    """The project's gains, with the keys of `path` (if given) replacing theirs.
+
+    With `controller` (a registry name), that controller's own values of the shared
+    sections ([<its section>.ppd], [<its section>.mfpc]) replace the shared ones.
+    """
     data = _read(DEFAULT_GAINS_PATH)
     if path is not None:
         for section, table in _read(pathlib.Path(path)).items():
@@ -212,7 +224,30 @@ def load_gains(path: str | pathlib.Path | None = None) -> Gains:
             if not isinstance(table, dict):
                 raise ConfigError(f"gains {path}: [{section}] must be a table")
             data[section] = {**data[section], **table}
-    return gains_from_dict(data)
+    return gains_from_dict(resolve_shared(data, controller))
+
+
+def resolve_shared(data: dict[str, Any], controller: str | None) -> dict[str, Any]:
+    """Parsed gains with per-controller shared sub-tables applied (for `controller`)
+    and removed (for every other one)."""
+    out = {name: dict(table) if isinstance(table, dict) else table
+           for name, table in data.items()}
+    own = CONTROLLER_SECTIONS.get(controller or "")
+    if controller is not None and own is None:
+        raise ConfigError(f"gains: unknown controller {controller!r}")
+    for section in CONTROLLER_SECTIONS.values():
+        table = out.get(section)
+        if not isinstance(table, dict):
+            continue
+        for shared in SHARED_SECTIONS:
+            sub = table.pop(shared, None)
+            if sub is None:
+                continue
+            if not isinstance(sub, dict):
+                raise ConfigError(f"gains [{section}.{shared}]: must be a table")
+            if section == own:
+                out[shared] = {**out[shared], **sub}
+    return out
 
 
 def gains_from_dict(data: dict[str, Any]) -> Gains:

@@ -1,0 +1,50 @@
+"""The gain search: knob scaling, write-back into the gains file, a tiny real search."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from companion.controllers import gains as gains_mod
+from companion.controllers.gains import DEFAULT_GAINS_PATH, load_gains
+from tools.tune import Knob, Outcome
+from tools.tune_write import write_gains
+
+
+def test_knob_unit_mapping_round_trips() -> None:
+    for knob in (Knob("a.b", 1e-3, 10.0), Knob("a.c", 0.0, 2.0, log=False)):
+        for value in (knob.low, knob.high, 0.5 * (knob.low + knob.high)):
+            assert knob.from_unit(knob.to_unit(value)) == pytest.approx(value, rel=1e-12)
+
+
+def test_write_back_keeps_shared_values_per_controller(tmp_path, monkeypatch) -> None:
+    path = tmp_path / "gains.toml"
+    shutil.copy(DEFAULT_GAINS_PATH, path)
+    before = load_gains()
+    outcomes = [
+        Outcome("mfpc-l1", 1.0, 0.5, 3, {"mfpc.q_cross": 7.5, "mfpc_l1.l1_m": 123.0}, 1.0),
+        Outcome("mfpc-pd", 1.0, 0.5, 3, {"mfpc.q_cross": 0.25, "mfpc_pd.kp[1][1]": 0.004},
+                1.0),
+        Outcome("pid", 1.0, 0.5, 3, {"pid.cross_kp": 0.02}, 1.0),
+    ]
+    write_gains(path, outcomes)
+    monkeypatch.setattr(gains_mod, "DEFAULT_GAINS_PATH", path)
+    l1, pd, pid = (load_gains(controller=c) for c in ("mfpc-l1", "mfpc-pd", "pid"))
+    assert l1.mfpc.q_cross == 7.5 and l1.mfpc_l1.l1_m == 123.0
+    assert pd.mfpc.q_cross == 0.25 and pd.mfpc_pd.kp[1][1] == 0.004
+    assert pd.mfpc_pd.kp[0][0] == before.mfpc_pd.kp[0][0]
+    assert pid.pid.cross_kp == 0.02 and pid.mfpc.q_cross == before.mfpc.q_cross
+    assert "# eqs (19)-(25)" in path.read_text()  # comments survive
+
+
+def test_a_tiny_search_writes_its_table(tmp_path) -> None:
+    table = tmp_path / "tuning.md"
+    r = subprocess.run([sys.executable, "-m", "tools.tune", "--controllers", "pid",
+                        "--budget", "2", "--jobs", "1", "--table", str(table)],
+                       capture_output=True, text=True, timeout=300, check=False)
+    assert r.returncode == 0, r.stderr
+    text = table.read_text()
+    assert "| pid | 6 | 2 |" in text and "`pid.cross_kp`" in text

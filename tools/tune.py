@@ -1,0 +1,219 @@
+"""The one gain search every controller gets: same budget, same method, same objective.
+
+    python -m tools.tune [--controllers ...] [--budget N] [--jobs J] [--seed S]
+                         [--table docs/tuning.md] [--write]
+
+Scenario: the no-wind circle only (160 s from Table II); the other scenarios fly the
+gains frozen here. Objective: J = RMSE over the run + RMSE after 20 s (both targets of
+the paper's table; a diverged flight scores infinity). Method, per controller: start
+from the checked-in gains, then a (1+1) evolution strategy in the normalised (log or
+linear) space of that controller's own parameters, step size adapted by the 1/5 rule,
+seeded, `budget` flights in all. Every controller's space lists the knobs its law
+exposes, its own section and the shared sections it reads (the pseudo-Jacobian
+estimator for MFAC and MFPC, the rolling optimisation for MFPC-PD/-L1), within ranges
+wide enough to contain its best; values of shared sections are written per
+controller (`[<controller>.<shared>]` sub-tables) so tuning one never retunes another.
+The result table goes to docs/tuning.md; --write puts the best gains in
+config/gains.toml.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import math
+import pathlib
+import random
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from typing import Any
+
+from companion.controllers.gains import (
+    DEFAULT_GAINS_PATH,
+    gains_from_dict,
+    resolve_shared,
+    tomllib,
+)
+from companion.trajectories import load_trajectory
+from tools.reproduce import fly
+
+SECTION = {"pid": "pid", "mfac": "mfac", "mfpc-pd": "mfpc_pd", "mfpc-l1": "mfpc_l1",
+           "mpc": "mpc"}
+
+
+@dataclass(frozen=True, slots=True)
+class Knob:
+    """One searched value: 'section.key' or 'section.key[i][j]', range and scale."""
+
+    path: str
+    low: float
+    high: float
+    log: bool = True
+
+    def to_unit(self, value: float) -> float:
+        if self.log:
+            return (math.log(value) - math.log(self.low)) / (math.log(self.high)
+                                                            - math.log(self.low))
+        return (value - self.low) / (self.high - self.low)
+
+    def from_unit(self, u: float) -> float:
+        u = min(1.0, max(0.0, u))
+        if self.log:
+            return math.exp(math.log(self.low) + u * (math.log(self.high) - math.log(self.low)))
+        return self.low + u * (self.high - self.low)
+
+
+_QP = [Knob("mfpc.q_along", 0.01, 100.0), Knob("mfpc.q_cross", 0.01, 100.0),
+       Knob("mfpc.r_airspeed", 0.01, 100.0), Knob("mfpc.r_course", 1.0, 1e5),
+       Knob("mfpc.s_airspeed", 0.1, 1000.0), Knob("mfpc.s_course", 1.0, 1e5),
+       Knob("mfpc.prediction_step_s", 0.1, 3.0)]
+_PPD = [Knob("ppd.eta", 0.05, 2.0), Knob("ppd.mu", 1e-3, 10.0)]
+SPACES: dict[str, list[Knob]] = {
+    "pid": [Knob("pid.along_kp", 0.01, 3.0), Knob("pid.along_ki", 1e-4, 0.5),
+            Knob("pid.along_kd", 0.01, 5.0), Knob("pid.cross_kp", 1e-4, 0.3),
+            Knob("pid.cross_ki", 1e-6, 0.01), Knob("pid.cross_kd", 1e-3, 0.5)],
+    "mfac": [Knob("mfac.rho_airspeed", 0.01, 1.0), Knob("mfac.rho_course", 0.01, 1.0),
+             Knob("mfac.lam", 0.01, 100.0), Knob("mfac.convergence_time_s", 0.5, 30.0),
+             *_PPD],
+    "mfpc-pd": [Knob("mfpc_pd.kp[0][0]", 1e-3, 1.0), Knob("mfpc_pd.kp[1][1]", 1e-4, 0.1),
+                Knob("mfpc_pd.kd[0][0]", 1e-3, 2.0), Knob("mfpc_pd.kd[1][1]", 1e-4, 0.5),
+                *_QP, *_PPD],
+    "mfpc-l1": [Knob("mfpc_l1.l1_m", 10.0, 400.0),
+                Knob("mfpc_l1.kp_airspeed", 0.0, 1.0, log=False),
+                Knob("mfpc_l1.kd_airspeed", 0.0, 2.0, log=False), *_QP, *_PPD],
+    "mpc": [Knob("mpc.q_along", 0.01, 100.0), Knob("mpc.q_cross", 0.01, 100.0),
+            Knob("mpc.r_airspeed", 0.01, 100.0), Knob("mpc.r_course", 1.0, 1e5),
+            Knob("mpc.s_airspeed", 0.1, 1000.0), Knob("mpc.s_course", 1.0, 1e5),
+            Knob("mpc.prediction_step_s", 0.1, 3.0)],
+}
+
+
+def _locate(data: dict[str, Any], path: str) -> tuple[Any, Any]:
+    """(container, index) of a knob's value inside the parsed gains."""
+    section, _, rest = path.partition(".")
+    key, _, idx = rest.partition("[")
+    container: Any = data[section]
+    index: Any = key
+    for part in ([] if not idx else ("[" + idx).strip("[]").split("][")):
+        container, index = container[index], int(part)
+    return container, index
+
+
+def get(data: dict[str, Any], path: str) -> float:
+    container, index = _locate(data, path)
+    return float(container[index])
+
+
+def put(data: dict[str, Any], path: str, value: float) -> None:
+    container, index = _locate(data, path)
+    container[index] = value
+
+
+def evaluate(controller: str, data: dict[str, Any]) -> float:
+    """J = whole-run RMSE + settled RMSE on the no-wind circle (inf if it diverged)."""
+    try:
+        gains = gains_from_dict(data)
+    except ValueError:
+        return math.inf
+    run = fly(controller, load_trajectory("circle"), "none", 160.0, gains)
+    r = run.result
+    if r.diverged or not (math.isfinite(r.rmse_m) and math.isfinite(r.rmse_settled_m)):
+        return math.inf
+    return r.rmse_m + r.rmse_settled_m
+
+
+@dataclass
+class Outcome:
+    controller: str
+    start_j: float
+    best_j: float
+    evaluations: int
+    best: dict[str, float]
+    wall_s: float
+
+
+def search(controller: str, base: dict[str, Any], budget: int, seed: int) -> Outcome:
+    """(1+1)-ES with the 1/5 success rule in the unit cube of the controller's knobs."""
+    t0 = time.perf_counter()
+    knobs = SPACES[controller]
+    rng = random.Random(f"{seed}:{controller}")
+    x = [k.to_unit(min(max(get(base, k.path), k.low), k.high)) for k in knobs]
+
+    def score(u: list[float]) -> float:
+        data = copy.deepcopy(base)
+        for k, ui in zip(knobs, u, strict=True):
+            put(data, k.path, k.from_unit(ui))
+        return evaluate(controller, data)
+
+    start = best = score(x)
+    sigma, evals, successes, window = 0.15, 1, 0, 0
+    while evals < budget:
+        y = [min(1.0, max(0.0, xi + sigma * rng.gauss(0.0, 1.0))) for xi in x]
+        j = score(y)
+        evals += 1
+        window += 1
+        if j < best:
+            x, best = y, j
+            successes += 1
+        if window == 10:  # 1/5 rule every 10 trials
+            sigma *= 1.5 if successes > 2 else 0.6
+            sigma = min(0.5, max(0.01, sigma))
+            successes = window = 0
+    return Outcome(controller, start, best, evals,
+                   {k.path: k.from_unit(xi) for k, xi in zip(knobs, x, strict=True)},
+                   time.perf_counter() - t0)
+
+
+def write_table(path: pathlib.Path, outcomes: list[Outcome], budget: int, seed: int) -> None:
+    lines = ["# Gain search (no-wind circle only)", "",
+             f"Produced by `python -m tools.tune --budget {budget} --seed {seed}`: the same "
+             "(1+1)-ES, budget and objective (J = whole-run RMSE + RMSE after 20 s, metres) "
+             "for every controller; the gains are then frozen for every other scenario.", "",
+             "| controller | knobs | flights | J at start | J best | search wall s |",
+             "|---|---|---|---|---|---|"]
+    for o in outcomes:
+        lines.append(f"| {o.controller} | {len(o.best)} | {o.evaluations} | "
+                     f"{o.start_j:.4f} | {o.best_j:.4f} | {o.wall_s:.0f} |")
+    lines += ["", "Best values:", ""]
+    for o in outcomes:
+        cells = ", ".join(f"`{p}` = {v:.4g}" for p, v in o.best.items())
+        lines.append(f"- **{o.controller}**: {cells}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines) + "\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="tools.tune", description=__doc__.splitlines()[0])
+    p.add_argument("--controllers", default=",".join(SPACES))
+    p.add_argument("--budget", type=int, default=60, help="flights per controller")
+    p.add_argument("--jobs", type=int, default=2, help="controllers searched in parallel")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--table", default="docs/tuning.md")
+    p.add_argument("--write", action="store_true", help="write the best gains back")
+    args = p.parse_args(argv)
+    names = [c for c in args.controllers.split(",") if c]
+    unknown = [c for c in names if c not in SPACES]
+    if unknown or args.budget < 1:
+        print(f"tools.tune: error: unknown controller(s) {unknown} or budget < 1",
+              file=sys.stderr)
+        return 2
+    base = tomllib.loads(DEFAULT_GAINS_PATH.read_text(encoding="utf-8"))
+    with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        futures = [pool.submit(search, n, resolve_shared(base, n), args.budget, args.seed)
+                   for n in names]
+        outcomes = [f.result() for f in futures]
+    for o in outcomes:
+        print(f"{o.controller:<8} J {o.start_j:.4f} -> {o.best_j:.4f} in {o.evaluations} "
+              f"flights ({o.wall_s:.0f} s)")
+    write_table(pathlib.Path(args.table), outcomes, args.budget, args.seed)
+    if args.write:
+        from tools.tune_write import write_gains
+
+        write_gains(DEFAULT_GAINS_PATH, outcomes)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
