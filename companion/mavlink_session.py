@@ -28,10 +28,9 @@ wakes once per position sample (a subscription to LOCAL_POSITION_NED), not once 
 message. The hot path (one sample -> one setpoint) does no logging, sorting or
 allocation beyond the command itself. Latency is measured on the wall clock from the
 decode of the position sample (each is decoded when its turn comes) to the return of
-link.send. Observers: callables
-appended to `on_message` (every received message), `on_sample` (state, command,
-tracking sample, latency in us, after the setpoint left) and `on_status` (each vehicle
-HEARTBEAT) - the Zenoh relay hooks in there.
+link.send. Observers: callables appended to `on_message` (every received message),
+`on_sample` (state, command, tracking sample, latency in us, after the setpoint left)
+and `on_status` (each vehicle HEARTBEAT) - the Zenoh relay hooks in there.
 """
 
 from __future__ import annotations
@@ -39,10 +38,12 @@ from __future__ import annotations
 import gc
 import math
 import re
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import TextIO
 
 from companion.attitude_loop import AttitudeLoop
 from companion.controllers.base import Controller, measured_airspeed
@@ -175,6 +176,7 @@ class CompanionSession:
         self._rejected_local = 0
         self._reasons: list[str] = []
         self._texts = _StatusTexts()
+        self._offboard_seen = False
         self._period_s = 1.0 / config.telemetry_rate_hz
         self.stream_results: dict[str, CommandResult] = {}
 
@@ -501,10 +503,8 @@ class _StatusTexts:
 class _StatusLine:
     """A '\\r'-refreshed line on stderr at most 4 times a second (if enabled)."""
 
-    def __init__(self, enabled: bool) -> None:
-        import sys
-
-        self.enabled, self._err = enabled, sys.stderr
+    def __init__(self, enabled: bool, stream: TextIO | None = None) -> None:
+        self.enabled, self._err = enabled, stream if stream is not None else sys.stderr
         self._next = 0.0
         self._shown = False
 

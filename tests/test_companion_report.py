@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import io
 import json
 import math
 
 import pytest
 
-from companion.flight_loop import FlightResult
-from companion.mavlink_session import SessionOutcome, _StatusTexts
+from companion.flight_loop import FlightResult, TrackingSample
+from companion.mavlink_session import SessionOutcome, _StatusLine, _StatusTexts, _Tally
 from companion.report import build_report, check_writable, median_p99, write_report
 from mavlink_bridge import ids
 from mavlink_bridge.errors import ConfigError
@@ -75,3 +76,29 @@ def test_chunked_statustext_is_reassembled() -> None:
     assert texts.add(msg(4, first, 7, 0)) is None
     assert texts.add(msg(4, second, 7, 1)) == text
     assert texts.add(msg(4, b"Offboard refused", 0, 0)) == "Offboard refused"
+
+
+def test_status_line_refreshes_in_place_at_most_four_times_a_second() -> None:
+    out = io.StringIO()
+    line, tally = _StatusLine(True, out), _Tally(0.0, 0.01)
+    sample = TrackingSample(1.0, 0, 0, 120, 0, 0, 120, 0.42, 0.05, 90.0)
+    for k in range(100):  # 100 samples within a few ms of wall time
+        tally.add(k * 0.01, 300.0)
+        line.show(k * 0.01, sample, tally)
+    line.close()
+    text = out.getvalue()
+    assert text.count("\r") == 1 and "error    0.42 m" in text and text.endswith("\n")
+    quiet = io.StringIO()
+    off = _StatusLine(False, quiet)
+    off.show(0.0, sample, tally)
+    off.close()
+    assert quiet.getvalue() == ""
+
+
+def test_tally_counts_missing_periods_from_vehicle_time_gaps() -> None:
+    tally = _Tally(10.0, 0.01)
+    for t in (10.00, 10.01, 10.02, 10.06, 10.07):  # 10.03, 10.04, 10.05 never came
+        tally.add(t, 100.0)
+    assert tally.missed == 3
+    tally.end(10.10)  # flight ends at 10.10: 10.08 and 10.09 missing too
+    assert tally.missed == 5
