@@ -36,9 +36,11 @@ from companion.mavlink_session import (
 )
 from companion.report import build_report, check_writable, write_report
 from companion.trajectories import load_trajectory
+from companion.zenoh_out import ZenohTelemetry
 from mavlink_bridge import ids
 from mavlink_bridge.errors import ConfigError, FwUavError, LinkError
 from mavlink_bridge.link import Link
+from mavlink_bridge.zenoh_config import add_zenoh_arguments, settings_from_args
 
 DEFAULT_CONNECT = f"udpin:0.0.0.0:{ids.OFFBOARD_UDP_PORT}"
 EXIT_OK, EXIT_USAGE, EXIT_NO_HEARTBEAT, EXIT_NO_OFFBOARD, EXIT_CUT_SHORT = 0, 2, 3, 4, 5
@@ -95,6 +97,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run on CPU core N only: the control and I/O threads then hand the "
                         "interpreter lock over on one core (Linux)")
     p.add_argument("--list-controllers", action="store_true", help="print them and exit")
+    p.add_argument("--no-zenoh", action="store_true",
+                   help="do not republish telemetry on Zenoh (on by default)")
+    add_zenoh_arguments(p)
     return p
 
 
@@ -130,9 +135,10 @@ def _pin(cpu: int | None) -> None:
     os.sched_setaffinity(0, {cpu})
 
 
-def _prepare(args: argparse.Namespace) -> tuple[CompanionSession, Link]:
+def _prepare(args: argparse.Namespace) -> tuple[CompanionSession, Link, ZenohTelemetry | None]:
     """Everything that can be refused at start, before anything is opened or flown."""
     _pin(args.cpu)
+    zenoh_settings = None if args.no_zenoh else settings_from_args(args)
     if args.report is not None:
         check_writable(args.report, "--report")
     controller = _flagged("--controller", make_controller, args.controller)
@@ -151,7 +157,18 @@ def _prepare(args: argparse.Namespace) -> tuple[CompanionSession, Link]:
         raise ConfigError(f"--connect {args.connect!r}: {exc}") from None
     except LinkError as exc:
         raise LinkError(f"--connect {args.connect!r}: {exc}") from None
-    return CompanionSession(link, controller, path, config, attitude), link
+    session = CompanionSession(link, controller, path, config, attitude)
+    telemetry = None
+    if zenoh_settings is not None:
+        try:
+            telemetry = ZenohTelemetry(zenoh_settings, args.sysid, args.controller,
+                                       args.trajectory)
+        except FwUavError as exc:
+            link.close()
+            raise LinkError(f"zenoh: {exc} (another endpoint with --zenoh-listen, a router "
+                            "with --zenoh-connect, or --no-zenoh)") from None
+        telemetry.attach(session)
+    return session, link, telemetry
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -160,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
         print("\n".join(controller_names()))
         return EXIT_OK
     try:
-        session, link = _prepare(args)
+        session, link, telemetry = _prepare(args)
     except FwUavError as exc:
         sys.stderr.write(f"{PROG}: error: {exc}\n")
         return EXIT_USAGE
@@ -178,6 +195,8 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INTERRUPTED
     finally:
         link.close()
+        if telemetry is not None:
+            telemetry.close()
     report = build_report(outcome, args.controller, args.trajectory, args.setpoint)
     if args.report is not None:
         write_report(report, args.report)

@@ -88,9 +88,14 @@ class FirmwareCounters:
 
 @dataclass
 class _Stream:
-    """Setpoint arrival times (sim s) over the last few seconds."""
+    """Setpoint arrival times (sim s) over the last 1.5 s (older ones are pruned)."""
 
-    times: deque[float] = field(default_factory=lambda: deque(maxlen=64))
+    times: deque[float] = field(default_factory=deque)
+
+    def add(self, now: float) -> None:
+        self.times.append(now)
+        while self.times and now - self.times[0] > 1.5:
+            self.times.popleft()
 
     def healthy(self, now: float) -> bool:
         """>= 2 Hz for more than 1 s: every gap < 0.5 s over a window longer than 1 s."""
@@ -134,7 +139,7 @@ class Firmware:
         self._check_airspeed(command)
         self.setpoint = command
         self.setpoint_time_s = self.state.time_s
-        self._stream.times.append(self.state.time_s)
+        self._stream.add(self.state.time_s)
         self.counters.setpoints_accepted += 1
 
     def _check_airspeed(self, command: Command) -> None:

@@ -197,15 +197,22 @@ class ScriptedAutopilot:
         self.link.close()
 
 
+def _companion_argv(args: tuple[str, ...]) -> list[str]:
+    """The module with this interpreter; Zenoh off unless the test asks for it (so tests
+    never fight over the default 7447 listen port)."""
+    zenoh = any(a.startswith("--zenoh") or a == "--no-zenoh" for a in args)
+    return [sys.executable, "-m", "companion.cli", *args, *([] if zenoh else ["--no-zenoh"])]
+
+
 def run_companion(*args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess[str]:
-    """fw-companion as a subprocess (the module, with this interpreter)."""
-    return subprocess.run([sys.executable, "-m", "companion.cli", *args], capture_output=True,
-                          text=True, timeout=timeout_s, check=False)
+    """fw-companion as a subprocess."""
+    return subprocess.run(_companion_argv(args), capture_output=True, text=True,
+                          timeout=timeout_s, check=False)
 
 
 def start_companion(*args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-m", "companion.cli", *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(_companion_argv(args), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
 
 
 def stop_process(proc: subprocess.Popen[str]) -> None:

@@ -116,3 +116,9 @@ def test_loiter_is_centred_on_the_point_and_radius_change_keeps_the_centre(fw: F
     assert moved.radius_m == 300.0 and moved.centre_n_m == orbit.centre_n_m
     _run(fw, 120.0)
     assert abs(math.hypot(fw.state.north_m, fw.state.east_m) - 300.0) < 5.0
+
+
+def test_a_100_hz_stream_allows_offboard(fw: Firmware) -> None:
+    _run(fw, 1.3, GuidanceCommand(25.0, 0.0, 120.0), every_s=0.01)  # a sample every step
+    assert fw.set_mode("OFFBOARD") == (True, "")
+    assert len(fw._stream.times) <= 152  # pruned to the last 1.5 s

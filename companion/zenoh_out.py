@@ -1,0 +1,65 @@
+"""The companion's telemetry on Zenoh: the relay attached to a flight session.
+
+Attaches observers to a `CompanionSession`: every received MAVLink message goes to
+mavlink/<sysid>/<compid>/<NAME> (converted on the relay's thread), each position
+sample to fwuav/<sysid>/state, each control step to fwuav/<sysid>/tracking; the status
+queryable answers mode, armed, controller, trajectory and link health. Every observer
+only appends to the relay's bounded queue, so the control loop never waits on Zenoh.
+"""
+
+from __future__ import annotations
+
+from companion.flight_loop import TrackingSample as LoopSample
+from mavlink_bridge import ids
+from mavlink_bridge.messages import Message
+from mavlink_bridge.relay import Relay, TrackingSample
+from mavlink_bridge.telemetry import VehicleStatus
+from mavlink_bridge.vocabulary import Command, VehicleState
+from mavlink_bridge.zenoh_config import ZenohSettings
+
+
+class ZenohTelemetry:
+    """Owns one Relay for one vehicle and the observers that feed it."""
+
+    def __init__(self, settings: ZenohSettings, sysid: int, controller: str,
+                 trajectory: str) -> None:
+        self.relay = Relay(settings, sysid)
+        self.sysid = sysid
+        self.controller = controller
+        self.relay.set_status(controller=controller, trajectory=trajectory)
+        self._seq = 0
+        self._link = None
+
+    def attach(self, session: object) -> None:
+        """Register on a CompanionSession's on_message / on_sample / on_status lists."""
+        session.on_message.append(self.on_message)  # type: ignore[attr-defined]
+        session.on_sample.append(self.on_sample)  # type: ignore[attr-defined]
+        session.on_status.append(self.on_status)  # type: ignore[attr-defined]
+        self._link = session.link  # type: ignore[attr-defined]
+
+    def on_message(self, msg: Message) -> None:
+        if msg.get_srcSystem() == self.sysid:
+            self.relay.publish_message(msg)
+
+    def on_sample(self, state: VehicleState, command: Command, sample: LoopSample | None,
+                  latency_us: float) -> None:
+        seq = self._seq
+        self._seq += 1
+        self.relay.publish_state(state, seq)
+        if sample is not None:
+            xt = sample.xtrack_m
+            self.relay.publish_tracking(TrackingSample(
+                sample.time_s, sample.ref_north_m, sample.ref_east_m, sample.ref_altitude_m,
+                sample.error_m, xt, self.controller, sample.compute_us, latency_us, seq))
+
+    def on_status(self, status: VehicleStatus) -> None:
+        link = self._link
+        health = None
+        if link is not None:
+            c = link.counters()
+            health = {"alive": link.peer_alive(self.sysid, ids.MAV_COMP_ID_AUTOPILOT1),
+                      "received": c.received, "lost": c.lost, "bad_crc": c.bad_crc}
+        self.relay.set_status(mode=status.mode, armed=status.armed, link=health)
+
+    def close(self) -> None:
+        self.relay.close()
