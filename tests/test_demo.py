@@ -1,0 +1,47 @@
+"""fw-demo end to end: three vehicles on one Zenoh fabric, seen by fw-monitor --once."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+from tests.zenoh_support import cli, free_port
+
+
+def test_demo_with_three_vehicles(tmp_path) -> None:
+    port = free_port()
+    runs = tmp_path / "runs"
+    demo = subprocess.Popen([sys.executable, "-m", "tools.demo", "--vehicles", "3",
+                             "--speedup", "5", "--duration", "30", "--runs", str(runs),
+                             "--zenoh-port", str(port)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        listed = set()
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and len(listed) < 3:
+            time.sleep(1.0)
+            r = subprocess.run([*cli("fw-monitor"), "--once", "--json", "--zenoh-connect",
+                                f"tcp/127.0.0.1:{port}", "--zenoh-mode", "client"],
+                               capture_output=True, text=True, timeout=20, check=False)
+            for line in r.stdout.splitlines():
+                try:
+                    listed.add(json.loads(line)["sysid"])
+                except (ValueError, KeyError):
+                    continue
+        assert listed == {1, 2, 3}
+        out, err = demo.communicate(timeout=120)
+    finally:
+        if demo.poll() is None:
+            demo.terminate()
+            demo.wait(10)
+    assert demo.returncode == 0, err
+    (run_dir,) = runs.iterdir()
+    for sysid in (1, 2, 3):
+        report = json.loads((run_dir / f"report-{sysid}.json").read_text())
+        assert report["steps"] > 2500 and report["rmse_m"] < 5.0
+        assert (run_dir / f"flight-{sysid}.tlog").stat().st_size > 10_000
+        assert f"vehicle {sysid}: RMSE" in out
+    assert (run_dir / "monitor.csv").stat().st_size > 10_000
+    assert (run_dir / "track.png").stat().st_size > 10_000
