@@ -173,6 +173,11 @@ class Relay:
         self._started_wall_s = time.time()
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._mavlink_keys: dict[tuple[int, int, str], str] = {}
+        # key -> does any subscriber match it (kept by Zenoh matching listeners); a sample
+        # nobody listens to is skipped before any work is done for it
+        self._matching: dict[str, bool] = {}
+        self._listeners: list[Any] = []
+        self.unmatched = 0
         self._closed = False
         self._session = open_session(settings)
         try:
@@ -211,6 +216,9 @@ class Relay:
         key = self._mavlink_keys.get((sysid, compid, name))
         if key is None:
             key = self._mavlink_keys[(sysid, compid, name)] = keys.mavlink_key(sysid, compid, name)
+        if not self._matching.get(key, True):
+            self.unmatched += 1
+            return
         self._enqueue(key, lambda: message_to_dict(msg))
 
     def publish_state(self, state: VehicleState, seq: int) -> None:
@@ -219,11 +227,17 @@ class Relay:
         The state is serialised later, on the relay's thread: it must not be mutated
         after the call (VehicleState is a value by convention).
         """
+        if not self._matching.get(self._state_key, True):
+            self.unmatched += 1
+            return
         mode, armed = self._status["mode"], self._status["armed"]
         self._enqueue(self._state_key, lambda: state_payload(state, seq, mode, armed))
 
     def publish_tracking(self, sample: TrackingSample) -> None:
         """Queue one tracking sample for fwuav/<sysid>/tracking."""
+        if not self._matching.get(self._tracking_key, True):
+            self.unmatched += 1
+            return
         self._enqueue(self._tracking_key, lambda: tracking_payload(sample))
 
     def _enqueue(self, key: str, make_payload: Callable[[], Any]) -> None:
@@ -276,8 +290,9 @@ class Relay:
         return out
 
     def counters(self) -> dict[str, int]:
-        """published, dropped and errors so far."""
-        return {"published": self.published, "dropped": self.dropped, "errors": self.errors}
+        """published, dropped, errors and unmatched (skipped: no subscriber) so far."""
+        return {"published": self.published, "dropped": self.dropped, "errors": self.errors,
+                "unmatched": self.unmatched}
 
     def _answer_status(self, query: zenoh.Query) -> None:
         try:
@@ -301,6 +316,9 @@ class Relay:
                 express=True,
             )
             self._publishers[key] = pub
+            self._listeners.append(pub.declare_matching_listener(
+                lambda status, key=key: self._matching.__setitem__(key, status.matching)))
+            self._matching[key] = pub.matching_status.matching
         return pub
 
     def _next(self) -> tuple[str, Callable[[], Any]] | None:
@@ -346,7 +364,8 @@ class Relay:
                 self.dropped += len(self._queue)
                 self._queue.clear()
             self._thread.join(1.0)
-        for entity in (*self._publishers.values(), self._queryable, self._token):
+        for entity in (*self._listeners, *self._publishers.values(), self._queryable,
+                       self._token):
             with contextlib.suppress(zenoh.ZError):
                 entity.undeclare()
         self._publishers.clear()

@@ -77,11 +77,11 @@ def bench_sim(repeats: int) -> dict[str, object]:
 
 def _sections() -> dict[str, Section]:
     sections: dict[str, Section] = {"sim": bench_sim}
-    try:
-        from tools.bench_controllers import bench_controllers
-    except ImportError:
-        return sections
+    from tools.bench_controllers import bench_controllers
+    from tools.bench_zenoh import bench_zenoh
+
     sections["controllers"] = bench_controllers
+    sections["zenoh"] = bench_zenoh
     return sections
 
 
@@ -105,7 +105,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.repeats < 1:
         parser.error("--repeats must be >= 1")
-    names = [args.only] if args.only else list(sections)
+    # the zenoh section flies real MAVLink flights (a minute of wall time each): opt-in
+    names = [args.only] if args.only else [n for n in sections if n != "zenoh"]
     results: dict[str, dict[str, object]] = {}
     for name in names:
         if sys.stderr.isatty():
@@ -120,8 +121,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _as_sections(name: str, figures: dict[str, object]) -> dict[str, dict[str, object]]:
-    """A section may return several top-level keys (controllers adds "ratios")."""
-    if all(isinstance(v, dict) for v in figures.values()) and name != "sim":
+    """The controllers section returns two top-level keys (controllers, ratios)."""
+    if name == "controllers":
         return figures  # type: ignore[return-value]
     return {name: figures}
 
