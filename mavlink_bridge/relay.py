@@ -344,6 +344,9 @@ class Relay:
                 self.published += 1
             except (zenoh.ZError, TypeError, ValueError):
                 self.errors += 1
+            # hand the interpreter lock back after every sample: a control thread that
+            # is waiting for it then waits one sample's work, not the 5 ms switch interval
+            time.sleep(0)
 
     def flush(self, timeout_s: float = 1.0) -> bool:
         """Wait until every queued sample has been handed to Zenoh; True if it was."""
