@@ -6,8 +6,9 @@
 Phases:
 1. wait for the autopilot's HEARTBEAT (NoHeartbeat after `timeout_s`); the telemetry
    decoder locks onto that vehicle and setpoints are addressed to it;
-2. ask for LOCAL_POSITION_NED and ATTITUDE at `telemetry_rate_hz` (100 Hz: the
-   controller steps every 10 ms of vehicle time, as in the in-process flight);
+2. ask for LOCAL_POSITION_NED and ATTITUDE (and VFR_HUD in attitude mode) at
+   `telemetry_rate_hz` (100 Hz: the controller steps every 10 ms of vehicle time, as in
+   the in-process flight);
 3. stream a hold setpoint (the current course, airspeed and altitude; in attitude mode
    the current attitude at trim thrust) at HOLD_RATE_HZ of vehicle time, and after
    `offboard_stream_s` ask for OFFBOARD, again until accepted (OffboardRefused after
@@ -61,9 +62,13 @@ SETPOINT_MODES = ("velocity", "attitude")
 TICK_MESSAGE = "LOCAL_POSITION_NED"
 """The message that makes a new VehicleState (telemetry.TelemetryDecoder) and a step."""
 STREAMED_MESSAGES = (TICK_MESSAGE, "ATTITUDE")
-"""Asked for at the control rate: position ticks the loop, attitude completes the state.
-Airspeed (VFR_HUD) stays at the autopilot's own rate: every received message costs the
-link's I/O thread tens of microseconds, and airspeed changes slowly."""
+"""Asked for at the control rate: position ticks the loop, attitude completes the state."""
+ATTITUDE_MODE_STREAMS = ("VFR_HUD",)
+"""Also at the control rate with --setpoint attitude, where the companion closes the
+airspeed -> thrust loop itself: at the autopilot's default 10 Hz a 0.1 s-old airspeed
+destabilises that loop with the tuned gains (RMSE 65 m against 0.50 m in-process); at
+100 Hz they agree within 1 %. Velocity mode leaves it at 10 Hz: every received message
+costs the link's I/O thread tens of microseconds."""
 GAP_FACTOR = 1.5
 """A sample later than this many expected periods after the previous one counts missed."""
 OTHER_MODE_BEATS = 2
@@ -302,7 +307,8 @@ class CompanionSession:
         self.target = Target(self.status.system_id, self.status.component_id)
 
     def _request_streams(self) -> None:
-        rates = dict.fromkeys(STREAMED_MESSAGES, self.config.telemetry_rate_hz)
+        names = STREAMED_MESSAGES + (ATTITUDE_MODE_STREAMS if self.attitude_loop else ())
+        rates = dict.fromkeys(names, self.config.telemetry_rate_hz)
         self.stream_results = request_streams(self.link, rates, target=self.target)
 
     def _engage_offboard(self) -> VehicleState:
