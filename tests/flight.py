@@ -2,11 +2,28 @@
 
 from __future__ import annotations
 
+import functools
 import math
+import pathlib
 from dataclasses import dataclass, field
 
 from companion.controllers.base import Controller
+from companion.controllers.gains import Gains, gains_from_dict
 from companion.trajectories import SegmentPath
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+GAINS_FILE = pathlib.Path(__file__).with_name("controller_gains.toml")
+
+
+@functools.cache
+def reference_gains() -> Gains:
+    """The pinned gains of the controller tests (tests/controller_gains.toml), so that
+    they test the controllers, not the last tuning of config/gains.toml."""
+    return gains_from_dict(tomllib.loads(GAINS_FILE.read_text(encoding="utf-8")))
 
 
 @dataclass

@@ -13,7 +13,6 @@ import scipy.sparse as sp
 from companion.controllers import base, l1, mfac, mfpc, mpc
 from companion.controllers.base import controller_names, make_controller
 from companion.controllers.gains import (
-    DEFAULT_GAINS_PATH,
     PpdGains,
     gains_from_dict,
     load_gains,
@@ -21,6 +20,7 @@ from companion.controllers.gains import (
 from companion.trajectories import circle, waypoints
 from mavlink_bridge.errors import ConfigError
 from mavlink_bridge.vocabulary import VehicleState
+from tests.flight import GAINS_FILE, reference_gains
 from tests.standin_plant import StandinPlant
 
 try:
@@ -80,7 +80,7 @@ def test_bad_gains_are_refused_naming_the_key(tmp_path, text: str, needle: str) 
 
 
 def test_missing_key_is_refused() -> None:
-    data = tomllib.loads(DEFAULT_GAINS_PATH.read_text())
+    data = tomllib.loads(GAINS_FILE.read_text())
     del data["mpc"]["tau_course_s"]
     with pytest.raises(ConfigError, match=r"gains mpc\.tau_course_s: missing"):
         gains_from_dict(data)
@@ -126,7 +126,7 @@ def test_ppd_reset_rule() -> None:
 # ---------------------------------------------------------------- rolling optimisation QP
 
 def _optimiser(**kw) -> mfpc.RollingOptimiser:
-    g = load_gains()
+    g = reference_gains()
     return mfpc.RollingOptimiser(dataclasses.replace(g.mfpc, **kw), g.limits)
 
 
@@ -157,9 +157,9 @@ def test_mfpc_qp_bounds_hold_when_active() -> None:
     A = opt.A.toarray()
     tol = 1e-3
     assert np.all(A @ x >= opt.lo - tol) and np.all(A @ x <= opt.hi + tol)
-    lim = load_gains().limits
+    lim = reference_gains().limits
     assert 34.0 + v <= lim.airspeed_max_mps + tol  # airspeed bound active
-    assert abs(chi) <= load_gains().mfpc.course_deviation_max_rad + tol
+    assert abs(chi) <= reference_gains().mfpc.course_deviation_max_rad + tol
     assert np.isclose(34.0 + v, lim.airspeed_max_mps, atol=1e-2)
     unconstrained = -np.linalg.solve(opt.hessian(), opt.q)
     assert np.abs(unconstrained[0]) > np.abs(x[0]) + 0.1  # the bound changed the answer
@@ -167,7 +167,7 @@ def test_mfpc_qp_bounds_hold_when_active() -> None:
 
 def test_mpc_qp_matches_equality_constrained_closed_form() -> None:
     """With no inequality active the OSQP answer solves the KKT system of the QP."""
-    ctl = make_controller("mpc")
+    ctl = make_controller("mpc", reference_gains())
     traj = circle()
     s = _state(0.0, -0.3, 0.2, 28.27, 0.1)
     ctl.reset(s, traj.reference(0.0))
@@ -214,7 +214,7 @@ def test_l1_offset_signs_and_straight_limit() -> None:
 # ---------------------------------------------------------------- timing and purity
 
 def test_sample_hold_dt_clamp_and_altitude_passthrough() -> None:
-    g = load_gains()
+    g = reference_gains()
     g = dataclasses.replace(g, pid=dataclasses.replace(g.pid, sample_period_s=0.05))
     ctl = make_controller("pid", g)
     traj = circle(altitude=150.0)
@@ -234,12 +234,12 @@ def test_sample_hold_dt_clamp_and_altitude_passthrough() -> None:
 @pytest.mark.parametrize("name", NAMES)
 def test_deterministic_and_bounded(name: str) -> None:
     """Same inputs, same commands; every command inside the shared limits."""
-    lim = load_gains().limits
+    lim = reference_gains().limits
     runs = []
     for _ in range(2):
         plant = StandinPlant()
         traj = circle()
-        ctl = make_controller(name)
+        ctl = make_controller(name, reference_gains())
         s = plant.reset(east_m=-8.0)
         ctl.reset(s, traj.reference(0.0))
         cmds = []
@@ -248,7 +248,8 @@ def test_deterministic_and_bounded(name: str) -> None:
             assert lim.airspeed_min_mps <= cmd.airspeed_mps <= lim.airspeed_max_mps
             if cmds:
                 dchi = math.remainder(cmd.course_rad - cmds[-1].course_rad, 2 * math.pi)
-                assert abs(dchi) <= lim.course_rate_max_radps * 0.01 + 1e-9
+                assert abs(dchi) <= lim.course_rate_max_radps * max(
+                    ctl.sample_period_s, 0.01) + 1e-9
             cmds.append(cmd)
             s = plant.step(cmd)
         runs.append(cmds)

@@ -1,0 +1,149 @@
+"""Closed-loop flights: every controller on the kinematic stand-in and on SimVehicle.
+
+Errors: cross-track = distance to the path (what the paper's RMSE measures, the start
+being on the path); position = distance to the timed reference point. The vehicle
+starts at Table II (25 m/s) while the circle's reference flies at 28.3 m/s, so the
+position error includes the along-track catch-up. The gains are pinned in
+tests/controller_gains.toml; bounds are ~1.5-2x what they achieve (numbers in the
+comments), so a regression fails them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+
+import pytest
+
+from companion.controllers.base import make_controller
+from companion.controllers.gains import Gains
+from companion.controllers.mpc import identify_time_constants
+from companion.trajectories import circle, waypoints
+from tests.flight import fly, reference_gains
+from tests.standin_plant import StandinPlant
+
+NAMES = ("pid", "mfac", "mfpc-pd", "mfpc-l1", "mpc")
+
+
+def _sim(wind=None):
+    from sim_vehicle.vehicle import SimVehicle
+    return SimVehicle(wind=wind, seed=0, dt=0.01)
+
+
+@functools.cache
+def _standin_gains() -> Gains:
+    """The reference gains with the MPC's model identified on the stand-in, as a user
+    of a model-based controller would do for a new airframe (identify_time_constants)."""
+    g = reference_gains()
+    plant = StandinPlant()
+    tau_v, tau_chi = identify_time_constants(plant.reset, plant.step)
+    return dataclasses.replace(g, mpc=dataclasses.replace(g.mpc, tau_airspeed_s=tau_v,
+                                                          tau_course_s=tau_chi))
+
+
+def _controller(name: str, plant: str):
+    return make_controller(name, _standin_gains() if plant == "standin" else reference_gains())
+
+
+def _line():
+    # due north from the start, at the start's speed: pure regulation
+    return waypoints([[0.0, 0.0], [20000.0, 0.0]], speed=25.0)
+
+
+# cross-track RMSE bounds (m), ~1.5-2x what the reference gains give (in brackets):
+# straight line, 40 s from a 10 m offset, errors after 20 s
+LINE_XT = {"pid": 1.2, "mfac": 1.5, "mfpc-pd": 0.3, "mfpc-l1": 0.15, "mpc": 0.1}
+# [pid 0.70/0.69, mfac 0.06/0.82, mfpc-pd 0.00/0.07, mfpc-l1 0.05/0.06, mpc 0.00/0.00]
+# circle, 100 s (one lap) from Table II
+CIRCLE_XT_STANDIN = {"pid": 1.2, "mfac": 1.5, "mfpc-pd": 0.5, "mfpc-l1": 0.25, "mpc": 0.06}
+# [pid 0.72, mfac 0.86, mfpc-pd 0.32, mfpc-l1 0.14, mpc 0.03]
+CIRCLE_XT_SIM = {"pid": 0.16, "mfac": 2.0, "mfpc-pd": 0.13, "mfpc-l1": 0.07, "mpc": 0.08}
+# [pid 0.10, mfac 1.19, mfpc-pd 0.08, mfpc-l1 0.04, mpc 0.045]
+
+
+class _Offset:
+    """A plant started 10 m east of the line (to the right of a northbound track)."""
+
+    def __init__(self, plant) -> None:
+        self.plant, self.dt = plant, plant.dt
+
+    def reset(self):
+        if isinstance(self.plant, StandinPlant):
+            return self.plant.reset(east_m=10.0)
+        from sim_vehicle.vehicle import InitialCondition
+        return self.plant.reset(InitialCondition(east_m=10.0))
+
+    def step(self, cmd):
+        return self.plant.step(cmd)
+
+
+@pytest.mark.parametrize("plant", ["standin", "sim"])
+@pytest.mark.parametrize("name", NAMES)
+def test_straight_line(name: str, plant: str) -> None:
+    p = _Offset(StandinPlant() if plant == "standin" else _sim())
+    r = fly(_controller(name, plant), p, _line(), 40.0, skip_s=20.0)
+    assert r.cross_track_rmse_m < LINE_XT[name], r
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_circle_standin(name: str) -> None:
+    r = fly(_controller(name, "standin"), StandinPlant(), circle(), 100.0)
+    assert r.cross_track_rmse_m < CIRCLE_XT_STANDIN[name], r
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_circle_sim(name: str) -> None:
+    r = fly(_controller(name, "sim"), _sim(), circle(), 100.0)
+    assert r.cross_track_rmse_m < CIRCLE_XT_SIM[name], r
+
+
+@pytest.mark.slow
+def test_mfpc_l1_paper_scenarios_on_sim() -> None:
+    """The paper's 160 s circle (target RMSE <= 0.10 m) and crosswind (<= 0.65 m)."""
+    ctl = _controller("mfpc-l1", "sim")
+    r = fly(ctl, _sim(), circle(), 160.0, record_phi=True)
+    assert r.cross_track_rmse_m < 0.10, r
+    assert r.position_rmse_m < 1.5, r  # includes catching up from 25 to 28.3 m/s
+    # Phi stays bounded (and within the reset rule's box) over the whole flight
+    g = ctl.data.ppd.g
+    phi0 = ctl.data.ppd.phi0
+    for phi in r.phi_history:
+        assert all(math.isfinite(x) for x in phi)
+        assert g.diag_min_ratio * phi0[0] <= phi[0] <= g.diag_max_ratio * phi0[0]
+        assert g.diag_min_ratio * phi0[3] <= phi[3] <= g.diag_max_ratio * phi0[3]
+        assert abs(phi[1]) <= g.offdiag_max_ratio * phi0[3] + 1e-12
+        assert abs(phi[2]) <= g.offdiag_max_ratio * phi0[0] + 1e-12
+    assert ctl.opt.qp.failures == 0
+    wind = fly(_controller("mfpc-l1", "sim"), _sim("crosswind"), circle(), 160.0)
+    assert wind.cross_track_rmse_m < 0.65, wind
+
+
+def test_phi_bounded_in_long_flight_on_standin() -> None:
+    """MFAC's estimate on the stand-in over 160 s: finite and inside the reset box."""
+    ctl = _controller("mfac", "standin")
+    r = fly(ctl, StandinPlant(), circle(), 160.0, record_phi=True)
+    est = ctl.data.ppd
+    big = max(max(abs(x) for x in phi) for phi in r.phi_history)
+    assert big <= est.g.diag_max_ratio * max(est.phi0) + 1e-12
+    assert all(math.isfinite(x) for phi in r.phi_history for x in phi)
+
+
+def test_mfpc_l1_step_time() -> None:
+    """Per-step compute of MFPC-L1 (target: median <= 100 us, p99 <= 300 us on an idle
+    core; the bound here is loose because test machines are shared)."""
+    plant, traj = _sim(), circle()
+    ctl = _controller("mfpc-l1", "sim")
+    s = plant.reset()
+    ctl.reset(s, traj.reference(0.0))
+    times = []
+    for _ in range(3000):
+        ref = traj.reference(s.time_s)
+        t0 = time.thread_time_ns()  # CPU time of this thread: other load does not count
+        cmd = ctl.step(s, ref)
+        times.append(time.thread_time_ns() - t0)
+        s = plant.step(cmd)
+    times.sort()
+    median_us, p99_us = times[len(times) // 2] / 1e3, times[int(0.99 * len(times))] / 1e3
+    assert median_us < 300.0 and p99_us < 1500.0, (median_us, p99_us)
