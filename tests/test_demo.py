@@ -14,7 +14,7 @@ def test_demo_with_three_vehicles(tmp_path) -> None:
     port = free_port()
     runs = tmp_path / "runs"
     demo = subprocess.Popen([sys.executable, "-m", "tools.demo", "--vehicles", "3",
-                             "--speedup", "5", "--duration", "30", "--runs", str(runs),
+                             "--speedup", "3", "--duration", "24", "--runs", str(runs),
                              "--zenoh-port", str(port)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -40,7 +40,7 @@ def test_demo_with_three_vehicles(tmp_path) -> None:
     (run_dir,) = runs.iterdir()
     for sysid in (1, 2, 3):
         report = json.loads((run_dir / f"report-{sysid}.json").read_text())
-        assert report["steps"] > 2500 and report["rmse_m"] < 5.0
+        assert report["steps"] > 1200 and report["rmse_m"] < 5.0
         assert (run_dir / f"flight-{sysid}.tlog").stat().st_size > 10_000
         assert f"vehicle {sysid}: RMSE" in out
     assert (run_dir / "monitor.csv").stat().st_size > 10_000

@@ -3,9 +3,11 @@
     python -m tools.tune [--controllers ...] [--budget N] [--jobs J] [--seed S]
                          [--table docs/tuning.md] [--write]
 
-Scenario: the no-wind circle only (160 s from Table II); the other scenarios fly the
-gains frozen here. Objective: J = RMSE over the run + RMSE after 20 s (both targets of
-the paper's table; a diverged flight scores infinity). Method, per controller: start
+Scenario: the no-wind circle only; the other scenarios fly the gains frozen here.
+Objective: J = RMSE over the run + RMSE after 20 s from the Table II start (both targets
+of the paper's table) + RMSE after 20 s from a start 10 m outside the circle (so that a
+gain set that only works from a perfect start is not picked); a diverged flight scores
+infinity. Method, per controller: start
 from the checked-in gains, then a (1+1) evolution strategy in the normalised (log or
 linear) space of that controller's own parameters, step size adapted by the 1/5 rule,
 seeded, `budget` flights in all. Every controller's space lists the knobs its law
@@ -27,17 +29,23 @@ import random
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
+from companion.controllers.base import make_controller
 from companion.controllers.gains import (
     DEFAULT_GAINS_PATH,
     gains_from_dict,
     resolve_shared,
     tomllib,
 )
+from companion.flight_loop import FlightLoop, fly_in_process
 from companion.trajectories import load_trajectory
+from mavlink_bridge.vocabulary import VehicleState
+from sim_vehicle.vehicle import TABLE_II, SimVehicle
 from tools.reproduce import fly
+
+OFFSET_M = 10.0
 
 SECTION = {"pid": "pid", "mfac": "mfac", "mfpc-pd": "mfpc_pd", "mfpc-l1": "mfpc_l1",
            "mpc": "mpc"}
@@ -117,11 +125,21 @@ def evaluate(controller: str, data: dict[str, Any]) -> float:
         gains = gains_from_dict(data)
     except ValueError:
         return math.inf
-    run = fly(controller, load_trajectory("circle"), "none", 160.0, gains)
-    r = run.result
-    if r.diverged or not (math.isfinite(r.rmse_m) and math.isfinite(r.rmse_settled_m)):
+    r = fly(controller, load_trajectory("circle"), "none", 160.0, gains).result
+    off = fly_in_process(OffsetStart(), FlightLoop(make_controller(controller, gains),
+                                                   load_trajectory("circle"), xtrack=False),
+                         160.0)
+    values = (r.rmse_m, r.rmse_settled_m, off.rmse_settled_m)
+    if r.diverged or off.diverged or not all(math.isfinite(v) for v in values):
         return math.inf
-    return r.rmse_m + r.rmse_settled_m
+    return sum(values)
+
+
+class OffsetStart(SimVehicle):
+    """The emulator started 10 m outside the circle (west of Table II's origin)."""
+
+    def reset(self, initial: object = None) -> VehicleState:  # type: ignore[override]
+        return super().reset(replace(TABLE_II, east_m=-OFFSET_M))
 
 
 @dataclass
@@ -169,8 +187,10 @@ def search(controller: str, base: dict[str, Any], budget: int, seed: int) -> Out
 def write_table(path: pathlib.Path, outcomes: list[Outcome], budget: int, seed: int) -> None:
     lines = ["# Gain search (no-wind circle only)", "",
              f"Produced by `python -m tools.tune --budget {budget} --seed {seed}`: the same "
-             "(1+1)-ES, budget and objective (J = whole-run RMSE + RMSE after 20 s, metres) "
-             "for every controller; the gains are then frozen for every other scenario.", "",
+             "(1+1)-ES, budget and objective for every controller (J, metres = whole-run "
+             "RMSE + RMSE after 20 s from Table II + RMSE after 20 s from a start 10 m "
+             "outside the circle; no-wind circle only); the gains are then frozen for "
+             "every other scenario.", "",
              "| controller | knobs | flights | J at start | J best | search wall s |",
              "|---|---|---|---|---|---|"]
     for o in outcomes:
