@@ -15,9 +15,12 @@ $(STAMP): pyproject.toml | $(PY)
 
 setup: $(STAMP)
 
+# The MAVLink end-to-end flights (marked slow) run in a pytest process of their own,
+# after the rest: real-time flights at speed-up 20 are sensitive to what ran before them.
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -m slow
 
 demo: $(STAMP)
 	$(VENV)/bin/fw-demo
