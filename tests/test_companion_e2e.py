@@ -30,7 +30,7 @@ from tests.companion_support import (
 DURATION_S = "160"
 # Real-time flights over real sockets: on a shared 2-core machine a run disturbed by
 # other load is flown again (up to twice) before it counts as a failure.
-pytestmark = [pytest.mark.slow, pytest.mark.flaky(reruns=2)]
+pytestmark = [pytest.mark.e2e, pytest.mark.flaky(reruns=2)]
 
 
 CORES = two_cores()
