@@ -36,19 +36,7 @@ class StartBound:
 
 def level_full_flap_accel(p: AirframeParams, airspeed_mps: float) -> float:
     """Along-path acceleration (m/s^2) in level flight at the top flapping frequency."""
-    f, qs = p.flap_freq_max_hz, 0.5 * p.rho * airspeed_mps**2 * p.S_wing
-
-    def excess_lift(alpha: float) -> float:  # normal force (up) minus weight
-        return (qs * (p.C_L_0 + p.C_L_alpha * alpha) + p.kx * f * math.sin(alpha)
-                - p.kz * f * math.cos(alpha) - p.mass_kg * GRAVITY_MPS2)
-
-    lo, hi = -0.3, p.alpha0
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (lo, mid) if excess_lift(mid) > 0.0 else (mid, hi)
-    alpha = 0.5 * (lo + hi)
-    cd = p.C_D_0 + p.C_D_alpha * alpha - abs(p.C_D_delta_e) * p.elevator_max_rad
-    return (p.kx * f * math.cos(alpha) + p.kz * f * math.sin(alpha) - qs * cd) / p.mass_kg
+    return level_flap_accel_at(p, airspeed_mps, p.flap_freq_max_hz)
 
 
 def circle_start_bound(params: AirframeParams | None = None, radius_m: float = 450.0,
