@@ -144,7 +144,7 @@ def crosswind_along_track_bound(params: AirframeParams | None = None, radius_m: 
     quad = sparse.block_diag([zero, eye], format="csc")
     solver = osqp.OSQP()
     solver.setup(P=quad, q=np.zeros(2 * n), A=a_mat, l=lo, u=hi, verbose=False,
-                 eps_abs=1e-5, eps_rel=1e-5, max_iter=50000, polishing=True)
+                 eps_abs=1e-5, eps_rel=1e-5, max_iter=400000, polishing=True)
     e = solver.solve(raise_error=True).x[n:]
     whole = float(np.sqrt(np.mean(e**2)))
     settled = float(np.sqrt(np.mean(e[t >= settle_s] ** 2)))
