@@ -17,11 +17,10 @@ setup: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest -q -m "not e2e"
+	$(PY) -m pytest -q
 
-# The 160 s MAVLink end-to-end flights at speed-up 20 (fw-sim + fw-companion subprocesses).
-# Kept out of `make test` for now: they pass in a long-lived checkout but fail in a fresh
-# clone for a reason not yet found (the companion falls seconds behind).
+# Only the MAVLink end-to-end flights (fw-sim + fw-companion subprocesses at speed-up 20);
+# `make test` runs them too.
 e2e: $(STAMP)
 	$(PY) -m pytest -q -m e2e
 

@@ -114,18 +114,34 @@ class FlightLoop:
         self.diverged = False
         self.last: TrackingSample | None = None
         self._started = False
+        self._pending: tuple[VehicleState, ReferencePoint, float] | None = None
 
     def on_state(self, state: VehicleState) -> GuidanceCommand:
-        """The command for this sample (the first sample also resets the controller)."""
+        """The command for this sample, scored (the first sample also resets the
+        controller)."""
+        command = self.command_for(state)
+        self.score_pending()
+        return command
+
+    def command_for(self, state: VehicleState) -> GuidanceCommand:
+        """The command for this sample, its scoring left for score_pending(): a loop
+        that sends the command first keeps the scoring (the cross-track search, ~20 %
+        of a step) out of its latency."""
+        self.score_pending()
         ref = self.trajectory.reference(state.time_s)
         if not self._started:
             self.controller.reset(state, ref)
             self._started = True
         t0 = time.perf_counter()
         command = self.controller.step(state, ref)
-        compute_us = (time.perf_counter() - t0) * 1e6
-        self._score(state, ref, compute_us)
+        self._pending = (state, ref, (time.perf_counter() - t0) * 1e6)
         return command
+
+    def score_pending(self) -> None:
+        """Score the last command_for() sample (updates last, stats and diverged)."""
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            self._score(*pending)
 
     def _score(self, state: VehicleState, ref: ReferencePoint, compute_us: float) -> None:
         err = math.hypot(state.north_m - ref.north_m, state.east_m - ref.east_m)

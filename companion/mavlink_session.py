@@ -81,6 +81,11 @@ _MORE = re.compile(r"\(\+(\d+) more\)")
 _OFFBOARD_RETRY_S = 0.25
 
 
+def _arrival(msg: Message) -> float:
+    """perf_counter when the link's I/O thread received msg (now, if it carries none)."""
+    return getattr(msg, "rx_perf_s", None) or time.perf_counter()
+
+
 class NoHeartbeat(FwUavError):  # noqa: N818 - reads as the event
     """No autopilot HEARTBEAT arrived within the timeout."""
 
@@ -176,6 +181,7 @@ class CompanionSession:
         self.on_status: list[Callable[[VehicleStatus], None]] = []
         self._stop = threading.Event()
         self._t_rx = 0.0
+        self._pumping = False  # in flight: _poll reads the link itself (Link.foreground)
         self._other_mode_beats = 0
         self._rejected_vehicle = 0
         self._rejected_local = 0
@@ -205,6 +211,9 @@ class CompanionSession:
             left = deadline - time.monotonic()
             if left <= 0 or self._stop.is_set():
                 return msgs
+            if self._pumping:  # in flight: this thread reads the sockets itself
+                self.link.pump(min(left, _POLL_S))
+                continue
             # sleep until the next position sample: one wake-up per tick, not per message;
             # its copy in the main queue is already there when this returns
             if tick.get(timeout_s=min(left, _POLL_S)) is not None:
@@ -217,17 +226,17 @@ class CompanionSession:
         for msg in self._poll(timeout_s):
             state = self._take(msg)
             if state is not None:
-                newest, self._t_rx = state, time.perf_counter()
+                newest, self._t_rx = state, _arrival(msg)
         return newest
 
     def _samples(self, first: VehicleState, tally: _Tally) -> Iterator[tuple[VehicleState,
                                                                            float]]:
-        """The samples to fly, in order, each with the perf_counter of its decoding: the
-        anchor, then every new one; ends at a silence of timeout_s (or stop()).
+        """The samples to fly, in order, each with the perf_counter of its arrival on the
+        link: the anchor, then every new one; ends at a silence of timeout_s (or stop()).
 
-        Samples are decoded as they are flown, so the latency of one flown from a backlog
-        does not hold the time spent on those before it (they are counted `late`); one
-        more than max_lag_s behind the newest that arrived is dropped (counted skipped).
+        A sample flown from a backlog (counted `late`) carries the time it waited in its
+        latency; one more than max_lag_s behind the newest that arrived is dropped
+        (counted skipped).
         """
         yield first, self._t_rx
         lag_ms = self.config.max_lag_s * 1000.0
@@ -245,7 +254,7 @@ class CompanionSession:
                     tally.skipped += 1
                     continue
                 tally.late += state.time_s < newest_s
-                yield state, time.perf_counter()
+                yield state, _arrival(msg)
 
     def _take(self, msg: Message) -> VehicleState | None:
         for observe in self.on_message:
@@ -377,17 +386,12 @@ class CompanionSession:
         end_s = anchor.time_s + cfg.duration_s - 0.5 * self._period_s
         reason = ""
         t_wall0 = time.perf_counter()
-        for state, t_rx in self._samples(anchor, tally):
-            if state.time_s >= end_s:
-                reason = "duration"
-                break
-            self._step(loop, state, t_rx, tally)
-            status.show(state.time_s - anchor.time_s, loop.last, tally)
-            reason = self._why_stop(loop)
-            if reason:
-                break
-        else:
-            reason = "stopped" if self._stop.is_set() else "telemetry lost"
+        with self.link.foreground():
+            self._pumping = True
+            try:
+                reason = self._fly_samples(loop, anchor, tally, status, end_s)
+            finally:
+                self._pumping = False
         wall_s = time.perf_counter() - t_wall0
         status.close()
         if reason == "duration":
@@ -401,14 +405,28 @@ class CompanionSession:
             tuple(self._reasons), anchor, self.target,
             {n: r.name for n, r in self.stream_results.items()})
 
+    def _fly_samples(self, loop: FlightLoop, anchor: VehicleState, tally: _Tally,
+                     status: _StatusLine, end_s: float) -> str:
+        """Step on every sample until the end; why it ended."""
+        for state, t_rx in self._samples(anchor, tally):
+            if state.time_s >= end_s:
+                return "duration"
+            self._step(loop, state, t_rx, tally)
+            status.show(state.time_s - anchor.time_s, loop.last, tally)
+            reason = self._why_stop(loop)
+            if reason:
+                return reason
+        return "stopped" if self._stop.is_set() else "telemetry lost"
+
     def _step(self, loop: FlightLoop, state: VehicleState, t_rx: float,
               tally: _Tally) -> None:
         """The hot path: sample -> controller (-> attitude loop) -> setpoint out."""
-        command = loop.on_state(state)
+        command = loop.command_for(state)
         attitude = self.attitude_loop
         out = attitude.update(state, command) if attitude is not None else command
         self._send(out)
         latency_us = (time.perf_counter() - t_rx) * 1e6
+        loop.score_pending()
         tally.add(state.time_s, latency_us)
         for observe in self.on_sample:
             observe(state, out, loop.last, latency_us)  # type: ignore[arg-type]

@@ -5,7 +5,8 @@ Keys of the JSON (NaN is written as null):
     sim_s                              vehicle time flown from the anchor sample to one
                                        period after the last sample stepped (s)
     rmse_m, xtrack_rmse_m, max_err_m   flight-loop scores (companion.flight_loop)
-    latency_us_median, latency_us_p99  position sample decoded -> setpoint sent (wall)
+    latency_us_median, latency_us_p99  position sample received by the link -> setpoint
+                                       sent (wall clock; backlog waiting included)
     steps                              samples the controller stepped on
     missed_steps                       samples lost or dropped: a gap of more than
                                        1.5 expected periods counts the periods missing

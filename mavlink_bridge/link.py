@@ -13,6 +13,14 @@ messages, so a command waiting for its COMMAND_ACK never steals telemetry from t
 main consumer. `send()` may be called from any thread: one lock orders packing
 (sequence numbers, signing) and writing.
 
+A control loop that waits for each sample can receive in its own thread instead:
+inside `with link.foreground():` the I/O thread stops reading (it keeps the heartbeat)
+and `pump(timeout_s)` selects, reads and parses in the caller, queueing as the I/O
+thread would. That saves the two thread hand-offs per sample (the I/O thread's wake-up,
+then the GIL passing back to the waiting consumer), the larger part of the cost of a
+small message in CPython. A sender packs a loop iteration's messages into one datagram
+with `with link.batch():`, as PX4 does, so its receiver wakes once per iteration.
+
 Peers are tracked per (system id, component id) (mavlink_bridge.peers); one is alive
 while its last HEARTBEAT is younger than `heartbeat_timeout_s` (3 s). The .tlog holds
 both directions (mavlink_bridge.tlog), readable by pymavlink's mavlogdump.py.
@@ -29,11 +37,11 @@ import select
 import struct
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 from mavlink_bridge import ids
-from mavlink_bridge.errors import ConfigError
+from mavlink_bridge.errors import ConfigError, LinkError
 from mavlink_bridge.identity import (
     COMPANION_HEARTBEAT,
     DEFAULT_TARGET,
@@ -62,7 +70,11 @@ __all__ = [
     "server_urls",
 ]
 
+BATCH_BYTES = 1400
+"""Largest write of a batch(): one UDP datagram within a 1500-byte Ethernet MTU with
+room for IP/UDP headers and tunnels (a MAVLink 2 frame is at most 280 bytes)."""
 _MAX_PARSERS = 256
+_MAINTAIN_S = 0.1
 _MAX_WAIT_S = 0.2
 
 
@@ -148,6 +160,8 @@ class Link:
         if signing is not None:
             apply_signing(signing, self._mav, outgoing=True)
         self._send_lock = threading.Lock()
+        self._batch: list[bytes] | None = None  # frames held by batch(), under _send_lock
+        self._batch_depth = 0
         self._count_lock = threading.Lock()
         self._queue: collections.deque[Message] = collections.deque(maxlen=queue_size)
         self._queue_cond = threading.Condition()
@@ -157,6 +171,10 @@ class Link:
         self.last_io_error = ""
         self._t0 = time.monotonic()
         self._stop = threading.Event()
+        self._foreground = threading.Event()  # set: the owner of foreground() reads
+        self._io_parked = threading.Event()  # set by the I/O thread once it stopped reading
+        self._foreground_lock = threading.Lock()
+        self._next_maintain = 0.0
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_r, False)
         self._thread = threading.Thread(target=self._run, name="mavlink-link", daemon=True)
@@ -249,13 +267,51 @@ class Link:
         with self._send_lock:
             self._write(bytes(msg.get_msgbuf()))
 
+    @contextlib.contextmanager
+    def batch(self) -> Iterator[None]:
+        """Frames sent inside go out together at the end, packed into as few writes of at
+        most BATCH_BYTES as hold them: one datagram (and one wake-up of the receiver) per
+        loop iteration instead of one per message, as PX4 packs a UDP link's messages.
+        Nests; frames sent by other threads meanwhile join the batch."""
+        with self._send_lock:
+            self._batch_depth += 1
+            if self._batch is None:
+                self._batch = []
+        try:
+            yield
+        finally:
+            with self._send_lock:
+                self._batch_depth -= 1
+                if self._batch_depth == 0:
+                    frames, self._batch = self._batch or [], None
+                    self._flush(frames)
+
+    def _flush(self, frames: list[bytes]) -> None:
+        """Write frames joined into chunks of at most BATCH_BYTES (under _send_lock)."""
+        chunk: list[bytes] = []
+        size = 0
+        for frame in frames:
+            if chunk and size + len(frame) > BATCH_BYTES:
+                self._write_out(b"".join(chunk), len(chunk))
+                chunk, size = [], 0
+            chunk.append(frame)
+            size += len(frame)
+        if chunk:
+            self._write_out(b"".join(chunk), len(chunk))
+
     def _write(self, frame: bytes) -> None:
-        reached = 0 if self._stop.is_set() else sum(t.write(frame) for t in self._transports)
-        with self._count_lock:
-            self._n["sent"] += 1
-            self._n["send_failures"] += reached == 0
         if self._tlog is not None:
             self._tlog.write(frame, SENT_CHANNEL)
+        if self._batch is not None:
+            self._batch.append(frame)
+            return
+        self._write_out(frame, 1)
+
+    def _write_out(self, data: bytes, frames: int) -> None:
+        reached = 0 if self._stop.is_set() else sum(t.write(data) for t in self._transports)
+        with self._count_lock:
+            self._n["sent"] += frames
+            self._n["send_failures"] += frames if reached == 0 else 0
 
     def set_heartbeat(self, spec: HeartbeatSpec | None) -> None:
         """Change what our HEARTBEAT says from the next beat on (None: stop sending)."""
@@ -276,6 +332,47 @@ class Link:
             if not self._queue and timeout_s > 0:
                 self._queue_cond.wait_for(lambda: bool(self._queue), timeout_s)
             return self._queue.popleft() if self._queue else None
+
+    @contextlib.contextmanager
+    def foreground(self) -> Iterator[None]:
+        """Receive in the calling thread (with pump()) until the block ends; one owner at
+        a time. LinkError if the I/O thread does not hand reading over within 1 s."""
+        with self._foreground_lock:
+            self._io_parked.clear()
+            self._foreground.set()
+            self._wake()
+            try:
+                if not self._io_parked.wait(1.0):
+                    raise LinkError("the link's I/O thread did not hand over reading")
+                yield
+            finally:
+                self._foreground.clear()
+                self._wake()
+
+    def pump(self, timeout_s: float) -> int:
+        """Inside foreground(): wait up to timeout_s for data on any endpoint, read all
+        of it, parse and queue it (recv/drain/subscriptions see it as from the I/O
+        thread); how many messages were queued."""
+        now = time.monotonic()
+        if now >= self._next_maintain:
+            for t in self._transports:
+                t.maintain(now)
+            self._next_maintain = now + _MAINTAIN_S
+        fd_map = {fd: i for i, t in enumerate(self._transports) for fd in t.fds()}
+        try:
+            ready, _, _ = select.select(list(fd_map), [], [], max(0.0, timeout_s))
+        except (OSError, ValueError):  # an fd closed under us: the next call rebuilds
+            return 0
+        queued = 0
+        for fd in ready:
+            index = fd_map[fd]
+            for key, data in self._transports[index].read(fd):
+                queued += self._feed(index, key, data)
+        return queued
+
+    def _wake(self) -> None:
+        with contextlib.suppress(OSError):
+            os.write(self._wake_w, b"w")
 
     def drain(self) -> list[Message]:
         """Every message waiting now, oldest first, without waiting."""
@@ -347,6 +444,10 @@ class Link:
         next_beat, next_flush = now, now + 1.0
         while not self._stop.is_set():
             try:
+                if self._foreground.is_set():  # the foreground owner reads and maintains
+                    self._io_parked.set()
+                    next_beat = self._parked_cycle(next_beat)
+                    continue
                 next_beat = self._cycle(next_beat)
                 now = time.monotonic()
                 for t in self._transports:
@@ -384,6 +485,22 @@ class Link:
             next_beat = max(next_beat + spec.period_s, now)
         return next_beat
 
+    def _parked_cycle(self, next_beat: float) -> float:
+        """While a foreground() owner reads: only the heartbeat (and the tlog flush)."""
+        spec = self._heartbeat
+        wait = _MAX_WAIT_S
+        if spec is not None:
+            wait = min(wait, max(0.0, next_beat - time.monotonic()))
+        ready, _, _ = select.select([self._wake_r], [], [], wait)
+        if ready:
+            with contextlib.suppress(OSError):
+                os.read(self._wake_r, 64)
+        now = time.monotonic()
+        if spec is not None and now >= next_beat:
+            self._send_heartbeat(spec)
+            next_beat = max(next_beat + spec.period_s, now)
+        return next_beat
+
     def _parser(self, index: int, key: object) -> object:
         """One pymavlink parser per stream (TCP client, UDP peer address, serial port)."""
         parser = self._parsers.get((index, key))
@@ -397,13 +514,20 @@ class Link:
             self._parsers[(index, key)] = parser
         return parser
 
-    def _feed(self, index: int, key: object, data: bytes) -> None:
+    def _feed(self, index: int, key: object, data: bytes) -> int:
+        """Parse one read and queue its messages; how many were queued."""
+        arrived_s, arrived_perf_s = time.time(), time.perf_counter()
+        queued = 0
         msgs = self._parser(index, key).parse_buffer(data) or []  # type: ignore[attr-defined]
         endpoint = self._transports[index].endpoint.url
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":
                 self._count_bad(str(msg.reason))
                 continue
+            # arrival stamps: _timestamp as pymavlink's own mavfile sets it (wall clock),
+            # rx_perf_s for latencies measured from arrival, not from when it was read
+            msg._timestamp = arrived_s
+            msg.rx_perf_s = arrived_perf_s
             system_id, component_id, seq, _ = message_source(msg)
             self._peers.account((system_id, component_id), seq, endpoint)
             if msg.get_type() == "HEARTBEAT":
@@ -421,6 +545,8 @@ class Link:
                     self._n["dropped"] += 1
             for sub in self._subs:
                 sub._offer(msg)
+            queued += 1
+        return queued
 
     def _count_bad(self, reason: str) -> None:
         if "CRC" in reason:
@@ -438,8 +564,7 @@ class Link:
         if self._stop.is_set():
             return
         self._stop.set()
-        with contextlib.suppress(OSError):
-            os.write(self._wake_w, b"x")
+        self._wake()
         self._thread.join(timeout=2.0)
         with self._send_lock:
             for t in self._transports:

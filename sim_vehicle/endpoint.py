@@ -160,14 +160,15 @@ class VehicleEndpoint:
                 handler(msg)
         state = self.firmware.step()
         self.steps += 1
-        for name in self.streams.due(state.time_s):
-            self._send_named(name)
-        events = self.firmware.events
-        while events:
-            severity, text = events.popleft()
-            self._statustext(severity, text)
-        if (self.firmware.mode, self.firmware.armed) != self._hb_key:
-            self._sync_heartbeat()
+        with self.link.batch():  # a step's messages in one datagram, as PX4 sends them
+            for name in self.streams.due(state.time_s):
+                self._send_named(name)
+            events = self.firmware.events
+            while events:
+                severity, text = events.popleft()
+                self._statustext(severity, text)
+            if (self.firmware.mode, self.firmware.armed) != self._hb_key:
+                self._sync_heartbeat()
         return state
 
     def _send_named(self, name: str) -> None:

@@ -342,3 +342,59 @@ def test_subscription_and_queue_limits(pool):
     assert seen == [f"msg {i}" for i in range(20)]
     assert vehicle.counters().dropped == 15
     assert [m.text for m in vehicle.drain()] == [f"msg {i}" for i in range(15, 20)]
+
+
+def test_batch_packs_frames_into_few_datagrams_in_order(pool):
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    raw.bind(("127.0.0.1", 0))
+    raw.settimeout(2.0)
+    try:
+        sender = pool.open(f"udpout:127.0.0.1:{raw.getsockname()[1]}", heartbeat=None)
+        with sender.batch():
+            with sender.batch():  # nested: one flush, at the outer end
+                for i in range(60):  # ~3.5 kB: three datagrams
+                    sender.send(ids.dialect.MAVLink_statustext_message(
+                        ids.MAV_SEVERITY_INFO, f"msg {i}".ljust(40, ".").encode()))
+        parser = ids.dialect.MAVLink(None, 255, 0)
+        datagrams, texts = [], []
+        while len(texts) < 60 and len(datagrams) <= 60:
+            datagrams.append(raw.recv(65536))
+            texts += [m.text for m in parser.parse_buffer(datagrams[-1]) or []]
+        total = sum(len(d) for d in datagrams)
+        assert texts == [f"msg {i}".ljust(40, ".") for i in range(60)]
+        assert total > 2 * 1400
+        assert all(len(d) <= 1400 for d in datagrams)
+        assert len(datagrams) <= total // 1400 + 1  # full datagrams, not one per frame
+        assert sender.counters().sent == 60
+        sender.send(statustext(99))  # outside a batch: its own datagram at once
+        assert len(raw.recv(65536)) < 100
+    finally:
+        raw.close()
+
+
+def test_foreground_reads_in_the_caller_and_keeps_the_heartbeat(pool):
+    spec = HeartbeatSpec(period_s=0.2)
+    companion, port = pool.listener(heartbeat=spec)
+    vehicle = pool.open(f"udpout:127.0.0.1:{port}", heartbeat=None)
+    vehicle.send(statustext(0))  # so the udpin side knows where the vehicle is
+    assert len(received_of(companion, "STATUSTEXT", 1)) == 1
+    with companion.foreground():
+        for i in range(1, 41):
+            vehicle.send(statustext(i))
+        time.sleep(0.3)
+        assert companion.drain() == []  # the I/O thread no longer reads
+        got: list = []
+        deadline = time.monotonic() + 2.0
+        while len(got) < 40 and time.monotonic() < deadline:
+            assert companion.pump(0.05) >= 0
+            got += [m for m in companion.drain() if m.get_type() == "STATUSTEXT"]
+        assert [m.text for m in got] == [f"msg {i}" for i in range(1, 41)]
+        assert all(getattr(m, "rx_perf_s", 0.0) > 0.0 for m in got)
+        t0 = time.perf_counter()
+        assert companion.pump(0.1) == 0  # nothing to read: waits the timeout out
+        assert 0.08 <= time.perf_counter() - t0 < 0.5
+        # the I/O thread still beats while parked
+        beats = received_of(vehicle, "HEARTBEAT", 3, timeout_s=2.0)
+        assert len(beats) == 3
+    vehicle.send(statustext(41))  # back to the I/O thread: recv() sees it unpumped
+    assert [m.text for m in received_of(companion, "STATUSTEXT", 1)] == ["msg 41"]

@@ -49,8 +49,8 @@ MONITOR = cli("fw-monitor")
 def test_px4_custom_mode_decoding():
     assert px4_mode_name(6 << 16) == "OFFBOARD"
     assert px4_mode_name(3 << 16) == "POSCTL"
-    assert px4_mode_name((4 << 16) | (5 << 24)) == "AUTO.RTL"
-    assert px4_mode_name(9 << 16) == "MODE9"
+    assert px4_mode_name((4 << 16) | (5 << 24)) == "AUTO_RTL"
+    assert px4_mode_name(9 << 16) == "MODE9.0"
     assert heartbeat_mode(1, heartbeat(1, 0)["message"]) == ("OFFBOARD", True)
     assert heartbeat_mode(1, heartbeat(1, 0, main_mode=3, armed=False)["message"]) == (
         "POSCTL", False)
@@ -229,7 +229,7 @@ def test_once_lists_three_relays():
     try:
         for sysid, ep in enumerate(eps, start=1):
             relays.append(Relay(ZenohSettings(listen=(ep,)), sysid))
-            relays[-1].set_status(mode=["OFFBOARD", "POSCTL", "AUTO.LOITER"][sysid - 1],
+            relays[-1].set_status(mode=["OFFBOARD", "POSCTL", "AUTO_LOITER"][sysid - 1],
                                   armed=sysid != 2, controller="mfpc_l1")
         connect = [arg for ep in eps for arg in ("--zenoh-connect", ep)]
         with running(*MONITOR, "--once", "--json", *connect) as js, running(
@@ -241,7 +241,7 @@ def test_once_lists_three_relays():
             relay.close()
     statuses = _json_lines(js)
     assert [s["sysid"] for s in statuses] == [1, 2, 3]
-    assert [s["mode"] for s in statuses] == ["OFFBOARD", "POSCTL", "AUTO.LOITER"]
+    assert [s["mode"] for s in statuses] == ["OFFBOARD", "POSCTL", "AUTO_LOITER"]
     assert [s["armed"] for s in statuses] == [True, False, True]
     assert [line.split()[0] for line in plain.lines()] == ["sysid=1", "sysid=2", "sysid=3"]
 

@@ -11,6 +11,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from mavlink_bridge import ids, px4
+
 STALE_AFTER_S = 2.0
 RATE_WINDOW_S = 1.0
 ALERT_LIVELINESS = "liveliness_lost"
@@ -18,24 +20,17 @@ ALERT_STALE = "samples_stale"
 ALERT_LEFT_OFFBOARD = "left_offboard"
 OFFBOARD = "OFFBOARD"
 
-# PX4 HEARTBEAT decoding, kept here until the bridge has its PX4 profile module.
-MAV_AUTOPILOT_PX4 = 12
-MAV_AUTOPILOT_INVALID = 8
-MAV_COMP_ID_AUTOPILOT1 = 1
-MAV_MODE_FLAG_SAFETY_ARMED = 128
-PX4_MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO",
-                  6: OFFBOARD, 7: "STABILIZED"}
-PX4_AUTO_SUB_MODES = {2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
+MAV_AUTOPILOT_PX4 = ids.MAV_AUTOPILOT_PX4
+MAV_AUTOPILOT_INVALID = ids.MAV_AUTOPILOT_INVALID
 
 
 def px4_mode_name(custom_mode: int) -> str:
-    """PX4 custom_mode -> name: main mode in bits 16-23, sub mode in bits 24-31."""
-    main = (int(custom_mode) >> 16) & 0xFF
-    sub = (int(custom_mode) >> 24) & 0xFF
-    name = PX4_MAIN_MODES.get(main, f"MODE{main}")
-    if main == 4 and sub in PX4_AUTO_SUB_MODES:
-        return f"AUTO.{PX4_AUTO_SUB_MODES[sub]}"
-    return name
+    """PX4 custom_mode -> the bridge's mode name (mavlink_bridge.px4), or MODE<main>.<sub>
+    for a mode it does not name (ACRO, TAKEOFF, ...), so nothing shows as blank."""
+    name = px4.decode_custom_mode(int(custom_mode))
+    if name != px4.UNKNOWN:
+        return name
+    return f"MODE{(int(custom_mode) >> 16) & 0xFF}.{(int(custom_mode) >> 24) & 0xFF}"
 
 
 def _enum_int(value: Any) -> int | None:
@@ -58,7 +53,7 @@ def heartbeat_mode(compid: int | None, message: dict[str, Any]) -> tuple[str, bo
     """(mode, armed) from an autopilot's HEARTBEAT, None for other components' beats."""
     autopilot = _enum_int(message.get("autopilot"))
     if autopilot == MAV_AUTOPILOT_INVALID or (
-        compid != MAV_COMP_ID_AUTOPILOT1 and autopilot is None
+        compid != ids.MAV_COMP_ID_AUTOPILOT1 and autopilot is None
     ):
         return None
     custom = message.get("custom_mode")
@@ -69,7 +64,7 @@ def heartbeat_mode(compid: int | None, message: dict[str, Any]) -> tuple[str, bo
         mode = px4_mode_name(custom)
     else:
         mode = f"CUSTOM{custom}"
-    return mode, bool(base & MAV_MODE_FLAG_SAFETY_ARMED)
+    return mode, px4.is_armed(base)
 
 
 @dataclass
