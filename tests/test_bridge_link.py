@@ -350,11 +350,10 @@ def test_batch_packs_frames_into_few_datagrams_in_order(pool):
     raw.settimeout(2.0)
     try:
         sender = pool.open(f"udpout:127.0.0.1:{raw.getsockname()[1]}", heartbeat=None)
-        with sender.batch():
-            with sender.batch():  # nested: one flush, at the outer end
-                for i in range(60):  # ~3.5 kB: three datagrams
-                    sender.send(ids.dialect.MAVLink_statustext_message(
-                        ids.MAV_SEVERITY_INFO, f"msg {i}".ljust(40, ".").encode()))
+        with sender.batch(), sender.batch():  # nested: one flush, at the outer end
+            for i in range(60):  # ~3.5 kB: three datagrams
+                sender.send(ids.dialect.MAVLink_statustext_message(
+                    ids.MAV_SEVERITY_INFO, f"msg {i}".ljust(40, ".").encode()))
         parser = ids.dialect.MAVLink(None, 255, 0)
         datagrams, texts = [], []
         while len(texts) < 60 and len(datagrams) <= 60:
