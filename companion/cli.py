@@ -94,8 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sysid", type=_system_id, default=1, metavar="N",
                    help="our MAVLink system id (default 1, the vehicle's; component 191)")
     p.add_argument("--cpu", type=int, metavar="N",
-                   help="run on CPU core N only: the control and I/O threads then hand the "
-                        "interpreter lock over on one core (Linux)")
+                   help="run on CPU core N only (Linux); the Zenoh relay's child process "
+                        "then runs on the other cores")
     p.add_argument("--list-controllers", action="store_true", help="print them and exit")
     p.add_argument("--no-zenoh", action="store_true",
                    help="do not republish telemetry on Zenoh (on by default)")
@@ -135,8 +135,16 @@ def _pin(cpu: int | None) -> None:
     os.sched_setaffinity(0, {cpu})
 
 
+def _other_cores(cpu: int | None) -> set[int] | None:
+    """With --cpu, the cores left for the Zenoh relay's child (none: it shares ours)."""
+    if cpu is None or not hasattr(os, "sched_getaffinity"):
+        return None
+    return (set(os.sched_getaffinity(0)) - {cpu}) or None
+
+
 def _prepare(args: argparse.Namespace) -> tuple[CompanionSession, Link, ZenohTelemetry | None]:
     """Everything that can be refused at start, before anything is opened or flown."""
+    others = _other_cores(args.cpu)
     _pin(args.cpu)
     zenoh_settings = None if args.no_zenoh else settings_from_args(args)
     if args.report is not None:
@@ -162,7 +170,7 @@ def _prepare(args: argparse.Namespace) -> tuple[CompanionSession, Link, ZenohTel
     if zenoh_settings is not None:
         try:
             telemetry = ZenohTelemetry(zenoh_settings, args.sysid, args.controller,
-                                       args.trajectory)
+                                       args.trajectory, relay_cpus=others)
         except FwUavError as exc:
             link.close()
             raise LinkError(f"zenoh: {exc} (another endpoint with --zenoh-listen, a router "

@@ -1,10 +1,12 @@
 """The companion's telemetry on Zenoh: the relay attached to a flight session.
 
 Attaches observers to a `CompanionSession`: every received MAVLink message goes to
-mavlink/<sysid>/<compid>/<NAME> (converted on the relay's thread), each position
-sample to fwuav/<sysid>/state, each control step to fwuav/<sysid>/tracking; the status
-queryable answers mode, armed, controller, trajectory and link health. Every observer
-only appends to the relay's bounded queue, so the control loop never waits on Zenoh.
+mavlink/<sysid>/<compid>/<NAME>, each position sample to fwuav/<sysid>/state, each
+control step to fwuav/<sysid>/tracking; the status queryable answers mode, armed,
+controller, trajectory and link health. The relay runs in a child process
+(mavlink_bridge.relay_process): the observers append to a list that goes down a pipe
+once per control step without waiting, so neither Zenoh nor the JSON work shares the
+control loop's interpreter.
 """
 
 from __future__ import annotations
@@ -12,18 +14,20 @@ from __future__ import annotations
 from companion.flight_loop import TrackingSample as LoopSample
 from mavlink_bridge import ids
 from mavlink_bridge.messages import Message
-from mavlink_bridge.relay import Relay, TrackingSample
+from mavlink_bridge.relay import TrackingSample
+from mavlink_bridge.relay_process import RelayProcess
 from mavlink_bridge.telemetry import VehicleStatus
 from mavlink_bridge.vocabulary import Command, VehicleState
 from mavlink_bridge.zenoh_config import ZenohSettings
 
 
 class ZenohTelemetry:
-    """Owns one Relay for one vehicle and the observers that feed it."""
+    """Owns one relay process for one vehicle and the observers that feed it."""
 
     def __init__(self, settings: ZenohSettings, sysid: int, controller: str,
-                 trajectory: str) -> None:
-        self.relay = Relay(settings, sysid)
+                 trajectory: str, *, relay_cpus: set[int] | None = None) -> None:
+        """relay_cpus: cores for the relay's child, away from the control loop's."""
+        self.relay = RelayProcess(settings, sysid, cpus=relay_cpus)
         self.sysid = sysid
         self.controller = controller
         self.relay.set_status(controller=controller, trajectory=trajectory)
@@ -51,6 +55,7 @@ class ZenohTelemetry:
             self.relay.publish_tracking(TrackingSample(
                 sample.time_s, sample.ref_north_m, sample.ref_east_m, sample.ref_altitude_m,
                 sample.error_m, xt, self.controller, sample.compute_us, latency_us, seq))
+        self.relay.flush()
 
     def on_status(self, status: VehicleStatus) -> None:
         link = self._link
@@ -60,6 +65,7 @@ class ZenohTelemetry:
             health = {"alive": link.peer_alive(self.sysid, ids.MAV_COMP_ID_AUTOPILOT1),
                       "received": c.received, "lost": c.lost, "bad_crc": c.bad_crc}
         self.relay.set_status(mode=status.mode, armed=status.armed, link=health)
+        self.relay.flush()
 
     def close(self) -> None:
         self.relay.close()

@@ -150,6 +150,7 @@ class Relay:
         role: str = keys.ROLE_COMPANION,
         *,
         queue_size: int = DEFAULT_QUEUE_SIZE,
+        on_matching: Callable[[str, bool], None] | None = None,
     ) -> None:
         if role not in keys.ROLES:
             raise ConfigError(f"relay role: {role!r} is not one of {', '.join(keys.ROLES)}")
@@ -169,6 +170,9 @@ class Relay:
         self.published = 0
         self.dropped = 0
         self.errors = 0
+        self.handoff_dropped = 0  # batches a RelayProcess parent could not hand over
+        self.handoff_skipped = 0  # samples its parent skipped: nobody subscribed
+        self._on_matching = on_matching  # told when a key gains or loses its subscribers
         self._status: dict[str, Any] = dict.fromkeys(STATUS_FIELDS)
         self._started_wall_s = time.time()
         self._publishers: dict[str, zenoh.Publisher] = {}
@@ -290,9 +294,11 @@ class Relay:
         return out
 
     def counters(self) -> dict[str, int]:
-        """published, dropped, errors and unmatched (skipped: no subscriber) so far."""
+        """published, dropped, errors, unmatched (skipped: no subscriber) and
+        handoff_dropped (control steps whose telemetry never reached this relay) so far."""
         return {"published": self.published, "dropped": self.dropped, "errors": self.errors,
-                "unmatched": self.unmatched}
+                "unmatched": self.unmatched + self.handoff_skipped,
+                "handoff_dropped": self.handoff_dropped}
 
     def _answer_status(self, query: zenoh.Query) -> None:
         try:
@@ -317,9 +323,14 @@ class Relay:
             )
             self._publishers[key] = pub
             self._listeners.append(pub.declare_matching_listener(
-                lambda status, key=key: self._matching.__setitem__(key, status.matching)))
-            self._matching[key] = pub.matching_status.matching
+                lambda status, key=key: self._set_matching(key, status.matching)))
+            self._set_matching(key, pub.matching_status.matching)
         return pub
+
+    def _set_matching(self, key: str, matching: bool) -> None:
+        self._matching[key] = matching
+        if self._on_matching is not None:
+            self._on_matching(key, matching)
 
     def _next(self) -> tuple[str, Callable[[], Any]] | None:
         with self._lock:

@@ -30,7 +30,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--connect", default="udpin:0.0.0.0:14550", metavar="URL",
                    help="MAVLink connection string (default udpin:0.0.0.0:14550, the GCS port)")
     p.add_argument("--sysid", type=int, default=None,
-                   help="vehicle system id (default: the first autopilot heard)")
+                   help="vehicle system id (default: the first autopilot heard); given, "
+                        "Zenoh is joined before the vehicle is heard")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S seconds of wall time")
     p.add_argument("--timeout", type=float, default=10.0, metavar="S",
@@ -100,10 +101,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"fw-relay: error: {exc}", file=sys.stderr)
         return 2
     with link:
+        relay = None
         try:
+            # with --sysid the fabric is joined first: monitors can connect (and their
+            # subscriptions settle) before the vehicle's first sample arrives
+            if args.sysid is not None:
+                relay = Relay(settings, args.sysid, keys.ROLE_RELAY)
             sysid = _wait_for_vehicle(link, args.sysid, args.timeout)
-            relay = Relay(settings, sysid, keys.ROLE_RELAY)
+            if relay is None:
+                relay = Relay(settings, sysid, keys.ROLE_RELAY)
         except TimeoutError as exc:
+            if relay is not None:
+                relay.close()
             print(f"fw-relay: {exc}", file=sys.stderr)
             return 3
         except FwUavError as exc:

@@ -4,6 +4,7 @@ number: peer to peer, and client to client through fw-router."""
 from __future__ import annotations
 
 import json
+import time
 
 import pytest
 
@@ -62,3 +63,56 @@ def test_50hz_through_fw_router_in_client_mode():
     _assert_complete(last)
     assert rtr.popen.returncode == 0  # stopped cleanly by SIGTERM
     assert "fw-router: stopped" in rtr.lines()
+
+
+VEHICLE_S = 60.0
+SPEEDUP = 20.0
+
+
+def _fly_sim_through_relay(relay_zenoh: list[str], monitor_zenoh: list[str]) -> dict:
+    """fw-sim (60 s of vehicle time at speed-up 20, LOCAL_POSITION_NED at its default
+    50 Hz) -> fw-relay -> Zenoh -> fw-monitor --json, all real processes; the monitor's
+    last record of the vehicle."""
+    udp = free_port()
+    relay_argv = [*cli("fw-relay"), "--connect", f"udpin:127.0.0.1:{udp}", "--timeout", "20",
+                  "--sysid", "1", *relay_zenoh]
+    monitor_argv = [*cli("fw-monitor"), "--json", "--duration", "9", *monitor_zenoh]
+    sim_argv = [*cli("fw-sim"), "--out", f"udpout:127.0.0.1:{udp}", "--tcp",
+                f"127.0.0.1:{free_port()}", "--speedup", f"{SPEEDUP:g}", "--duration",
+                f"{VEHICLE_S:g}"]
+    with running(*relay_argv) as relay:
+        time.sleep(1.0)  # listening, so the monitor's first connect succeeds (no retry)
+        with running(*monitor_argv) as mon:
+            time.sleep(2.0)  # the monitor's subscriptions reached the relay
+            with running(*sim_argv) as sim:
+                assert sim.finish(VEHICLE_S / SPEEDUP + 20.0) == 0, sim.lines("err")
+            assert mon.finish(20.0) == 0, mon.lines("err")
+        relay.popen.terminate()
+        assert relay.finish(5.0) == 0, relay.lines("err")
+    mine = [r for r in map(json.loads, mon.lines()) if r["sysid"] == 1]
+    assert mine, f"monitor saw no vehicle: {mon.lines('err')}"
+    return mine[-1]
+
+
+def _assert_vehicle_run_complete(last: dict) -> None:
+    expected = round(VEHICLE_S * 50.0)  # fw-sim's LOCAL_POSITION_NED stream, 50 Hz
+    got, lost = last["state_received"], last["state_lost"]
+    assert got >= 0.99 * expected, f"{got} of {expected} state samples: {last}"
+    assert got / (got + lost) >= 0.99, f"{lost} of {got + lost} state samples lost"
+
+
+def test_60s_of_vehicle_time_direct_peer_to_peer():
+    ep = endpoint()
+    last = _fly_sim_through_relay(["--zenoh-listen", ep], ["--zenoh-connect", ep])
+    _assert_vehicle_run_complete(last)
+
+
+@pytest.mark.timeout(120)
+def test_60s_of_vehicle_time_through_fw_router():
+    port = free_port()
+    with router(port) as rtr:
+        wait_ready(rtr)
+        ep = endpoint(port)
+        last = _fly_sim_through_relay(["--zenoh-mode", "client", "--zenoh-connect", ep],
+                                      ["--zenoh-mode", "client", "--zenoh-connect", ep])
+    _assert_vehicle_run_complete(last)

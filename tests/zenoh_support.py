@@ -180,6 +180,8 @@ class SteadyPublisher:
                 t_s, n, e, 120.0, 0.1 + 0.01 * (i % 3), 0.05, "mfpc_l1", 150.0, 900.0, i))
             if i % round(1.0 / self.period_s) == 0:
                 self.relay.publish_mavlink(heartbeat(sysid, i))
+            if hasattr(self.relay, "flush"):  # a RelayProcess hands over once per step
+                self.relay.flush()
             self.sent += 1
             next_t += self.period_s
             self._stop.wait(max(0.0, next_t - time.monotonic()))
@@ -196,12 +198,20 @@ def _publisher_main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--mode", default=None)
     parser.add_argument("--sysid", type=int, default=1)
     parser.add_argument("--rate", type=float, default=50.0)
+    parser.add_argument("--process", action="store_true",
+                        help="through a RelayProcess child, as fw-companion does")
     ns = parser.parse_args(argv)
     settings = ZenohSettings(mode=ns.mode, listen=tuple(ns.listen) if ns.listen else None,
                              connect=tuple(ns.connect))
-    relay = Relay(settings, ns.sysid, "companion")
+    if ns.process:
+        from mavlink_bridge.relay_process import RelayProcess
+
+        relay = RelayProcess(settings, ns.sysid, "companion")
+        child = relay.pid
+    else:
+        relay, child = Relay(settings, ns.sysid, "companion"), 0
     relay.set_status(mode="OFFBOARD", armed=True, controller="mfpc_l1")
-    print(f"ready pid {os.getpid()}", flush=True)
+    print(f"ready pid {os.getpid()} child {child}", flush=True)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     with SteadyPublisher(relay, ns.rate):

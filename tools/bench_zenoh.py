@@ -1,18 +1,20 @@
 """fw-bench's zenoh section: does republishing on Zenoh cost the control loop anything?
 
-Three MAVLink flights side by side in one run (fw-sim and fw-companion as subprocesses,
-MFPC-L1 on the circle), repeated N times in turn: Zenoh off (--no-zenoh); Zenoh on with
-no subscriber; Zenoh on with a stalled subscriber (its callback sleeps 50 ms per sample,
-in this process). Once at real time (speed-up 1, 20 s of vehicle time: the rate a real
-vehicle runs at) and once at speed-up 20 (60 s of vehicle time: 2000 samples and some
-10 000 publications a second on two cores). Figures: the companion report's latency
-(position sample received -> setpoint sent), median and p99, missed steps, and the p99
+Three MAVLink flights side by side in one run (fw-sim and fw-companion as subprocesses
+on cores of their own, MFPC-L1 on the circle), repeated N times in turn: Zenoh off
+(--no-zenoh); Zenoh on with no subscriber; Zenoh on with a stalled subscriber (its
+callback sleeps 50 ms per sample, in this process). Once at real time (speed-up 1, 20 s
+of vehicle time: the rate a real vehicle runs at) and once at speed-up 20 (60 s of
+vehicle time: 2000 samples and some 10 000 publications a second on two cores).
+Figures: the companion report's latency (position sample's arrival -> setpoint sent),
+median and p99, missed steps, and the p99
 differences to the Zenoh-off flights.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import socket
 import statistics
 import subprocess
@@ -52,16 +54,31 @@ def _stalled_subscriber(endpoint: str) -> Iterator[list[int]]:
         session.close()
 
 
+def _two_cores() -> tuple[int, int] | None:
+    """(autopilot core, companion core): separate boards in the air, separate cores here
+    (the relay's child goes where the companion is not); None on one core."""
+    if not hasattr(os, "sched_getaffinity"):
+        return None
+    cores = sorted(os.sched_getaffinity(0))
+    return (cores[-1], cores[-2]) if len(cores) >= 2 else None
+
+
 def _flight(zenoh: str, workdir: Path, speedup: float, flight_s: float) -> dict[str, float]:
     udp = _free_port(socket.SOCK_DGRAM)
     tcp = _free_port(socket.SOCK_STREAM)
     zenoh_ep = f"tcp/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"
     report = workdir / f"report-{zenoh}.json"
-    sim = subprocess.Popen([sys.executable, "-m", "sim_vehicle.cli", "--out",
-                            f"udpout:127.0.0.1:{udp}", "--tcp", f"127.0.0.1:{tcp}",
-                            "--speedup", f"{speedup:g}"],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    sim_args = ["--out", f"udpout:127.0.0.1:{udp}", "--tcp", f"127.0.0.1:{tcp}",
+                "--speedup", f"{speedup:g}"]
+    cores = _two_cores()
+    pin = "" if cores is None else f"os.sched_setaffinity(0, {{{cores[0]}}}); "
+    sim = subprocess.Popen(
+        [sys.executable, "-c", f"import os, sys; {pin}from sim_vehicle.cli import main; "
+         f"sys.exit(main({sim_args!r}))"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     zargs = ["--no-zenoh"] if zenoh == "off" else ["--zenoh-listen", zenoh_ep]
+    if cores is not None:
+        zargs += ["--cpu", str(cores[1])]
     try:
         companion = [sys.executable, "-m", "companion.cli", "--connect",
                      f"udpin:127.0.0.1:{udp}", "--duration", f"{flight_s:g}", "--report",
