@@ -13,6 +13,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from mavlink_bridge import ids, px4
 from mavlink_bridge.errors import ConfigError
@@ -107,36 +108,31 @@ def send_command(
     return CommandResult(command, result, sent, time.monotonic() - start)
 
 
-def arm(
+def arm_disarm(
     link: Link,
     target: Target,
+    arm: bool,
     *,
     force: bool = False,
     attempts: int = 3,
     ack_timeout_s: float = 0.5,
 ) -> CommandResult:
-    """MAV_CMD_COMPONENT_ARM_DISARM param1 = 1 (param2 = 21196 with force)."""
-    params = px4.arm_params(True, force=force)
+    """MAV_CMD_COMPONENT_ARM_DISARM param1 = 1 to arm, 0 to disarm (param2 = 21196 with
+    force, which PX4 takes as "even if checks fail")."""
     return send_command(
-        link, target, ids.MAV_CMD_COMPONENT_ARM_DISARM, params,
+        link, target, ids.MAV_CMD_COMPONENT_ARM_DISARM, px4.arm_params(arm, force=force),
         attempts=attempts, ack_timeout_s=ack_timeout_s,
     )  # fmt: skip
 
 
-def disarm(
-    link: Link,
-    target: Target,
-    *,
-    force: bool = False,
-    attempts: int = 3,
-    ack_timeout_s: float = 0.5,
-) -> CommandResult:
-    """MAV_CMD_COMPONENT_ARM_DISARM param1 = 0 (param2 = 21196 with force)."""
-    params = px4.arm_params(False, force=force)
-    return send_command(
-        link, target, ids.MAV_CMD_COMPONENT_ARM_DISARM, params,
-        attempts=attempts, ack_timeout_s=ack_timeout_s,
-    )  # fmt: skip
+def arm(link: Link, target: Target, **options: Any) -> CommandResult:
+    """arm_disarm(link, target, True, ...)."""
+    return arm_disarm(link, target, True, **options)
+
+
+def disarm(link: Link, target: Target, **options: Any) -> CommandResult:
+    """arm_disarm(link, target, False, ...)."""
+    return arm_disarm(link, target, False, **options)
 
 
 def set_mode(

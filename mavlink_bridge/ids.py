@@ -150,6 +150,14 @@ GUIDANCE_TYPE_MASK = (
 """= 3555: vx, vy (the airspeed vector along the course) and z (-altitude) are used;
 x, y, vz, acceleration, yaw and yaw rate are ignored."""
 
+VELOCITY_TYPE_MASK = (
+    PT_IGNORE_X | PT_IGNORE_Y | PT_IGNORE_Z | PT_IGNORE_AX | PT_IGNORE_AY | PT_IGNORE_AZ
+    | PT_IGNORE_YAW_RATE
+)
+"""= 2503: a velocity vector with climb (vx, vy, vz; yaw given), what MAVSDK's
+Offboard.set_velocity_ned sends. Also accepted with the yaw bit set (3527). A
+fixed-wing cannot point its nose away from its track, so yaw is ignored."""
+
 # --- ATTITUDE_TARGET_TYPEMASK (SET_ATTITUDE_TARGET.type_mask; set = ignore) ----------
 AT_IGNORE_ROLL_RATE = 1
 AT_IGNORE_PITCH_RATE = 2

@@ -5,6 +5,9 @@ type_mask ids.GUIDANCE_TYPE_MASK = 3555 (bits set = ignored: x 1, y 2, vz 32,
 ax/ay/az 64/128/256, yaw 1024, yaw rate 2048). Used fields:
     vx = V cos(chi), vy = V sin(chi)    |v| is the airspeed, its direction the course
     z  = -altitude                        NED down
+The emulator also accepts type_mask ids.VELOCITY_TYPE_MASK = 2503 (or 3527 with yaw
+ignored too), MAVSDK's velocity setpoint: vx, vy as above, vz the sink rate; it decodes
+to a VelocityClimb that the autopilot turns into an altitude target by integrating it.
 AttitudeCommand -> SET_ATTITUDE_TARGET, type_mask ids.ATTITUDE_TYPE_MASK = 7 (body
 rates ignored), q = (w, x, y, z) of the 3-2-1 Euler angles (NED -> body FRD), thrust 0..1.
 
@@ -50,6 +53,18 @@ class SetpointLimits:
     pitch_max_rad: float = math.pi / 2
     quaternion_norm_tolerance: float = 0.01
     """Accepted | |q| - 1 | of a received quaternion (it is then normalised)."""
+    climb_max_mps: float = 10.0
+    """|climb rate| limit of a velocity setpoint with vz."""
+
+
+@dataclass(frozen=True, slots=True)
+class VelocityClimb:
+    """A received velocity setpoint with a climb rate (type_mask VELOCITY_TYPE_MASK):
+    airspeed and course as a GuidanceCommand's, climb rate positive up (m/s)."""
+
+    airspeed_mps: float
+    course_rad: float
+    climb_mps: float
 
 
 DEFAULT_LIMITS = SetpointLimits()
@@ -124,17 +139,13 @@ def encode_guidance(
 
 def decode_guidance(msg: Message, limits: SetpointLimits = DEFAULT_LIMITS) -> GuidanceCommand:
     """The guidance command of a SET_POSITION_TARGET_LOCAL_NED, or SetpointRejected."""
-    if msg.coordinate_frame != ids.MAV_FRAME_LOCAL_NED:
-        raise SetpointRejected(
-            "frame",
-            f"coordinate_frame {msg.coordinate_frame} unsupported; "
-            f"only MAV_FRAME_LOCAL_NED ({ids.MAV_FRAME_LOCAL_NED})",
-        )
+    _check_frame(msg)
     if (msg.type_mask | ids.PT_FORCE_SET) != (ids.GUIDANCE_TYPE_MASK | ids.PT_FORCE_SET):
         raise SetpointRejected(
             "type_mask",
             f"type_mask {msg.type_mask} unsupported; only {ids.GUIDANCE_TYPE_MASK} "
-            "(velocity north/east + z used, all else ignored)",
+            "(velocity north/east + z used, all else ignored) or "
+            f"{ids.VELOCITY_TYPE_MASK} (velocity north/east/down)",
         )
     vx, vy, z = _finite("vx", msg.vx), _finite("vy", msg.vy), _finite("z", msg.z)
     cmd = GuidanceCommand(
@@ -186,10 +197,45 @@ def decode_attitude(msg: Message, limits: SetpointLimits = DEFAULT_LIMITS) -> At
     return AttitudeCommand(roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw, thrust=thrust)
 
 
-def decode_setpoint(msg: Message, limits: SetpointLimits = DEFAULT_LIMITS) -> Command:
-    """Either decoder, chosen by the message type; other types are refused."""
+def _check_frame(msg: Message) -> None:
+    if msg.coordinate_frame != ids.MAV_FRAME_LOCAL_NED:
+        raise SetpointRejected(
+            "frame",
+            f"coordinate_frame {msg.coordinate_frame} unsupported; "
+            f"only MAV_FRAME_LOCAL_NED ({ids.MAV_FRAME_LOCAL_NED})",
+        )
+
+
+def is_velocity_climb(msg: Message) -> bool:
+    """A SET_POSITION_TARGET_LOCAL_NED with VELOCITY_TYPE_MASK (yaw used or not)."""
+    used = ids.PT_FORCE_SET | ids.PT_IGNORE_YAW
+    return (msg.type_mask | used) == (ids.VELOCITY_TYPE_MASK | used)
+
+
+def decode_velocity_climb(msg: Message,
+                          limits: SetpointLimits = DEFAULT_LIMITS) -> VelocityClimb:
+    """The VelocityClimb of a SET_POSITION_TARGET_LOCAL_NED with VELOCITY_TYPE_MASK."""
+    _check_frame(msg)
+    if not is_velocity_climb(msg):
+        raise SetpointRejected("type_mask", f"type_mask {msg.type_mask} is not "
+                               f"{ids.VELOCITY_TYPE_MASK} (velocity north/east/down)")
+    vx, vy, vz = _finite("vx", msg.vx), _finite("vy", msg.vy), _finite("vz", msg.vz)
+    out = VelocityClimb(math.hypot(vx, vy), math.atan2(vy, vx), -vz)
+    _within("airspeed_mps", out.airspeed_mps, limits.airspeed_min_mps,
+            limits.airspeed_max_mps, _FLOAT32_SLACK)
+    _within("climb_mps", out.climb_mps, -limits.climb_max_mps, limits.climb_max_mps,
+            _FLOAT32_SLACK)
+    return out
+
+
+def decode_setpoint(msg: Message,
+                    limits: SetpointLimits = DEFAULT_LIMITS) -> Command | VelocityClimb:
+    """Either decoder, chosen by the message type (and a velocity setpoint with vz);
+    other types are refused."""
     kind = msg.get_type()
     if kind == "SET_POSITION_TARGET_LOCAL_NED":
+        if is_velocity_climb(msg):
+            return decode_velocity_climb(msg, limits)
         return decode_guidance(msg, limits)
     if kind == "SET_ATTITUDE_TARGET":
         return decode_attitude(msg, limits)

@@ -34,7 +34,7 @@ from mavlink_bridge.errors import ConfigError
 from mavlink_bridge.identity import server_urls
 from mavlink_bridge.link import Link
 from mavlink_bridge.messages import Message
-from mavlink_bridge.setpoints import SetpointLimits, SetpointRejected
+from mavlink_bridge.setpoints import SetpointLimits, SetpointRejected, VelocityClimb
 from mavlink_bridge.telemetry import GeoOrigin
 from mavlink_bridge.vocabulary import AttitudeCommand, GuidanceCommand, VehicleState
 from sim_vehicle.command_protocol import CommandServer
@@ -108,6 +108,8 @@ class VehicleEndpoint:
         unix_epoch_s: float | None = None,
     ) -> None:
         self.firmware, self.link, self.origin = firmware, link, origin
+        self._climb: tuple[float, float] | None = None  # (time, altitude) of the last
+        # velocity-with-climb setpoint's altitude target
         self.system_id, self.component_id = link.source_system, link.source_component
         self.unix_epoch_s = time.time() if unix_epoch_s is None else unix_epoch_s
         self.streams = StreamScheduler(firmware.vehicle.dt, start_s=firmware.state.time_s)
@@ -253,11 +255,32 @@ class VehicleEndpoint:
         limits = SetpointLimits(airspeed_min_mps=p["FW_AIRSPD_MIN"],
                                 airspeed_max_mps=p["FW_AIRSPD_MAX"])
         try:
-            fw.on_setpoint(setpoints.decode_setpoint(msg, limits))
+            command = setpoints.decode_setpoint(msg, limits)
+            if isinstance(command, VelocityClimb):
+                command = self._climb_target(command)
+                setpoints.check_guidance(command, limits)
+            fw.on_setpoint(command)
         except SetpointRejected as exc:
             fw.on_setpoint_rejected(exc.reason, exc.code)
         except ConfigError as exc:
             fw.on_setpoint_rejected(str(exc), "out_of_range")
+
+    def _climb_target(self, sp: VelocityClimb) -> GuidanceCommand:
+        """A velocity setpoint with climb as the inner loop's guidance command: the
+        altitude target moves at the climb rate from where the last one left it; it
+        starts from the vehicle's altitude outside OFFBOARD, after a setpoint of another
+        kind, or after a gap longer than the setpoint timeout."""
+        fw = self.firmware
+        now = fw.state.time_s
+        last = self._climb
+        if (last is None or fw.mode != "OFFBOARD" or not isinstance(fw.setpoint,
+                                                                   GuidanceCommand)
+                or now - last[0] > fw.params["COM_OF_LOSS_T"]):
+            altitude = fw.state.altitude_m
+        else:
+            altitude = last[1] + sp.climb_mps * (now - last[0])
+        self._climb = (now, altitude)
+        return GuidanceCommand(sp.airspeed_mps, sp.course_rad, altitude)
 
     def _on_command(self, msg: Message) -> None:
         if not self._addressed(msg):

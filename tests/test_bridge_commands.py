@@ -13,15 +13,6 @@ from mavlink_bridge.link import Target
 from tests.bridge_support import LinkPool, Responder
 
 
-@pytest.fixture
-def pool():
-    p = LinkPool()
-    try:
-        yield p
-    finally:
-        p.close_all()
-
-
 def pair(pool: LinkPool, policy):
     """(companion link, responder) with the responder as system 1 component 1."""
     vehicle, port = pool.listener(heartbeat=None)

@@ -9,16 +9,7 @@ import pytest
 from mavlink_bridge import ids, px4, setpoints
 from mavlink_bridge.link import Target
 from mavlink_bridge.vocabulary import GuidanceCommand
-from tests.bridge_support import LinkPool, free_port, wait_until
-
-
-@pytest.fixture
-def pool():
-    p = LinkPool()
-    try:
-        yield p
-    finally:
-        p.close_all()
+from tests.bridge_support import free_port, wait_until
 
 
 def test_mavutil_ground_station_reads_our_vehicle_and_commands_it(pool):

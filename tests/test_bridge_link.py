@@ -19,16 +19,7 @@ from mavlink_bridge.errors import ConfigError, LinkError
 from mavlink_bridge.link import HeartbeatSpec, Link, SigningSpec, Target, server_urls
 from mavlink_bridge.transport import parse_url
 from mavlink_bridge.vocabulary import GuidanceCommand
-from tests.bridge_support import LinkPool, free_port, wait_until
-
-
-@pytest.fixture
-def pool():
-    p = LinkPool()
-    try:
-        yield p
-    finally:
-        p.close_all()
+from tests.bridge_support import free_port, wait_until
 
 
 def statustext(i: int):

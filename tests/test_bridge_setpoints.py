@@ -153,3 +153,35 @@ def test_decoder_limits_are_parameters():
         setpoints.decode_attitude(att, tight)
     edge = over_the_wire(setpoints.encode_guidance(GuidanceCommand(60.0, 0.77, 100.0), Target()))
     assert setpoints.decode_guidance(edge).airspeed_mps == pytest.approx(60.0)
+
+
+def _velocity_ned(vx: float, vy: float, vz: float, mask: int = ids.VELOCITY_TYPE_MASK):
+    """What MAVSDK's Offboard.set_velocity_ned sends."""
+    return ids.dialect.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, ids.MAV_FRAME_LOCAL_NED, mask, 0.0, 0.0, 0.0, vx, vy, vz,
+        0.0, 0.0, 0.0, 0.3, 0.0)
+
+
+@pytest.mark.parametrize("mask", [2503, 2503 | ids.PT_IGNORE_YAW, 2503 | ids.PT_FORCE_SET])
+def test_velocity_with_climb_decodes_to_airspeed_course_and_climb(mask):
+    assert ids.VELOCITY_TYPE_MASK == 2503
+    got = setpoints.decode_setpoint(_velocity_ned(20.0, 20.0, -1.5, mask))
+    assert isinstance(got, setpoints.VelocityClimb)
+    assert got.airspeed_mps == pytest.approx(math.hypot(20.0, 20.0))
+    assert got.course_rad == pytest.approx(math.pi / 4)
+    assert got.climb_mps == pytest.approx(1.5)  # vz is down: -1.5 climbs
+
+
+@pytest.mark.parametrize(("vz", "code"), [(float("nan"), "non_finite"),
+                                          (-12.0, "out_of_range"), (10.5, "out_of_range")])
+def test_velocity_with_climb_refuses_bad_climb(vz, code):
+    with pytest.raises(SetpointRejected) as info:
+        setpoints.decode_setpoint(_velocity_ned(25.0, 0.0, vz))
+    assert info.value.code == code
+    assert ("vz" if code == "non_finite" else "climb_mps") in str(info.value)
+
+
+def test_other_velocity_masks_stay_refused():
+    with pytest.raises(SetpointRejected) as info:  # position + velocity (MAVSDK's pv)
+        setpoints.decode_setpoint(_velocity_ned(25.0, 0.0, 0.0, mask=2496))
+    assert info.value.code == "type_mask" and "2503" in str(info.value)

@@ -12,16 +12,7 @@ from mavlink_bridge.errors import ConfigError
 from mavlink_bridge.link import COMPANION_HEARTBEAT, Target
 from mavlink_bridge.telemetry import GeoOrigin, TelemetryDecoder
 from mavlink_bridge.vocabulary import NAN, VehicleState
-from tests.bridge_support import LinkPool, Responder, wait_until
-
-
-@pytest.fixture
-def pool():
-    p = LinkPool()
-    try:
-        yield p
-    finally:
-        p.close_all()
+from tests.bridge_support import Responder, wait_until
 
 
 def circle_state(k: int, wind: bool = True) -> VehicleState:
