@@ -17,10 +17,10 @@ setup: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -m "not e2e"
 
-# Only the MAVLink end-to-end flights (fw-sim + fw-companion subprocesses at speed-up 20);
-# `make test` runs them too.
+# The MAVLink end-to-end flights at speed-up 20 (make test flies them at 5): the issue's
+# stress figure, sensitive to how fast this machine happens to be (tests/test_companion_e2e.py).
 e2e: $(STAMP)
 	$(PY) -m pytest -q -m e2e
 

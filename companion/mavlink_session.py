@@ -6,7 +6,7 @@
 Phases:
 1. wait for the autopilot's HEARTBEAT (NoHeartbeat after `timeout_s`); the telemetry
    decoder locks onto that vehicle and setpoints are addressed to it;
-2. ask for LOCAL_POSITION_NED and ATTITUDE (and VFR_HUD in attitude mode) at
+2. ask for LOCAL_POSITION_NED (and VFR_HUD in attitude mode) at
    `telemetry_rate_hz` (100 Hz: the controller steps every 10 ms of vehicle time, as in
    the in-process flight);
 3. stream a hold setpoint (the current course, airspeed and altitude; in attitude mode
@@ -61,8 +61,11 @@ from mavlink_bridge.vocabulary import AttitudeCommand, Command, GuidanceCommand,
 SETPOINT_MODES = ("velocity", "attitude")
 TICK_MESSAGE = "LOCAL_POSITION_NED"
 """The message that makes a new VehicleState (telemetry.TelemetryDecoder) and a step."""
-STREAMED_MESSAGES = (TICK_MESSAGE, "ATTITUDE")
-"""Asked for at the control rate: position ticks the loop, attitude completes the state."""
+STREAMED_MESSAGES = (TICK_MESSAGE,)
+"""Asked for at the control rate: position ticks the loop. ATTITUDE stays at the
+autopilot's rate (50 Hz): no controller reads the attitude (course comes from the
+velocity), and every message the companion does not need costs it ~40 us of parsing,
+a tenth of a sample's budget at speed-up 20."""
 ATTITUDE_MODE_STREAMS = ("VFR_HUD",)
 """Also at the control rate with --setpoint attitude, where the companion closes the
 airspeed -> thrust loop itself: at the autopilot's default 10 Hz a 0.1 s-old airspeed

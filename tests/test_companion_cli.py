@@ -25,7 +25,7 @@ from tests.companion_support import (
 
 # Real-time flights over real sockets: on a shared 2-core machine a run disturbed by
 # other load is flown again (up to twice) before it counts as a failure.
-pytestmark = [pytest.mark.e2e, pytest.mark.flaky(reruns=2)]
+pytestmark = pytest.mark.flaky(reruns=2)
 
 REQUIRED_KEYS = {"controller", "trajectory", "setpoint", "sim_s", "rmse_m", "xtrack_rmse_m",
                  "max_err_m", "latency_us_median", "latency_us_p99", "steps", "missed_steps",
@@ -62,10 +62,9 @@ def test_flight_retries_offboard_then_flies_and_hands_back(autopilot, tmp_path) 
     modes = ap.record.mode_requests
     assert modes.count("OFFBOARD") >= 2 and modes[-1] == "AUTO_LOITER", modes
     assert rep["end_reason"] == "duration" and rep["handback"] == "ACCEPTED"
-    assert rep["streams"] == dict.fromkeys(("LOCAL_POSITION_NED", "ATTITUDE"), "ACCEPTED")
+    assert rep["streams"] == {"LOCAL_POSITION_NED": "ACCEPTED"}
     period_us = 1e6 / 100.0
-    assert ap.record.interval_requests == {
-        ids.MSG_ID_LOCAL_POSITION_NED: period_us, ids.MSG_ID_ATTITUDE: period_us}
+    assert ap.record.interval_requests == {ids.MSG_ID_LOCAL_POSITION_NED: period_us}
     assert 9.0 < rep["sim_s"] <= 10.0 + 1e-9  # to one period after the last step
     # every 10 ms period of the flight is either a controller step or counted missed
     assert rep["steps"] + rep["missed_steps"] == 1000

@@ -1,4 +1,4 @@
-"""fw-sim --speedup 20 and fw-companion as subprocesses, over real UDP on 127.0.0.1.
+"""fw-sim and fw-companion as subprocesses, over real UDP on 127.0.0.1.
 
 Each flight is the paper's circle with MFPC-L1, 160 s of vehicle time. The reference
 figure is the same scenario flown in-process by the same controller and flight loop:
@@ -7,6 +7,12 @@ companion anchored its trajectory at, then the controller takes over, the trajec
 anchored on that state (tests/companion_support.py: fly_like_report). The emulator
 and the companion each run on a core of their own (fw-companion --cpu), as the
 autopilot and the companion computer are separate boards.
+
+`make test` flies at speed-up 5 (the demo's); the issue's stress figure, speed-up 20,
+is `make e2e`: a sample then comes every 0.5 ms of wall time and the companion needs
+~0.3 ms of CPU for it, so on a shared 2-core machine whose speed drifts by 2x over
+minutes (the emulator's RK4 step measured 17.7 us at one time, 28 us at another) the
+same code meets the targets at one hour and not the next.
 """
 
 from __future__ import annotations
@@ -30,17 +36,18 @@ from tests.companion_support import (
 DURATION_S = "160"
 # Real-time flights over real sockets: on a shared 2-core machine a run disturbed by
 # other load is flown again (up to twice) before it counts as a failure.
-pytestmark = [pytest.mark.e2e, pytest.mark.flaky(reruns=2)]
-
+pytestmark = pytest.mark.flaky(reruns=2)
+SPEEDUPS = [5.0, pytest.param(20.0, marks=pytest.mark.e2e)]
 
 CORES = two_cores()
 
 
-@pytest.fixture
-def fw_sim():
-    """A fw-sim at speedup 20 sending to a free UDP port (on a core of its own); that port."""
+@pytest.fixture(params=SPEEDUPS, ids=lambda s: f"speedup{s:g}")
+def fw_sim(request):
+    """A fw-sim at the speed-up sending to a free UDP port (on a core of its own); that
+    port."""
     port = free_port()
-    proc = start_fw_sim(port, 20.0, cpu=CORES[0] if CORES else None)
+    proc = start_fw_sim(port, request.param, cpu=CORES[0] if CORES else None)
     try:
         yield port
     finally:
@@ -54,7 +61,7 @@ def _fly(port: int, tmp_path: Path, setpoint: str, *, tlog: bool = False) -> dic
         extra += ["--cpu", str(CORES[1])]
     r = run_companion("--connect", f"udpin:127.0.0.1:{port}", "--setpoint", setpoint,
                       "--duration", DURATION_S, "--report", str(report), "--timeout", "10",
-                      *extra, timeout_s=120.0)
+                      *extra, timeout_s=160.0)
     assert r.returncode == 0, r.stderr
     rep = json.loads(report.read_text())
     rep["tlog"] = log
