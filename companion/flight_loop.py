@@ -147,8 +147,7 @@ class FlightLoop:
         err = math.hypot(state.north_m - ref.north_m, state.east_m - ref.east_m)
         xt = err
         if self.xtrack:
-            near = self.trajectory.closest(state.north_m, state.east_m, state.time_s)
-            xt = math.hypot(state.north_m - near.north_m, state.east_m - near.east_m)
+            xt = self.trajectory.cross_track_m(state.north_m, state.east_m, state.time_s)
         sample = TrackingSample(state.time_s, state.north_m, state.east_m, state.altitude_m,
                                 ref.north_m, ref.east_m, ref.altitude_m, err, xt, compute_us)
         self.last = sample

@@ -99,6 +99,9 @@ class Trajectory(Protocol):
     def closest(self, north_m: float, east_m: float,
                 t_hint_s: float | None = None) -> ReferencePoint: ...
 
+    def cross_track_m(self, north_m: float, east_m: float,
+                      t_hint_s: float | None = None) -> float: ...
+
 
 def _wrap(angle: float) -> float:
     return (angle + math.pi) % TWO_PI - math.pi
@@ -249,18 +252,30 @@ class SegmentPath:
         comes back near itself picks, among near-equal distances, the point nearest
         the hint's along-track position. The cross-track error is the distance to it.
         """
+        s, _ = self._nearest(north_m, east_m, t_hint_s)
+        return self._point(self.start_time_s + s / self.speed_mps, s)
+
+    def cross_track_m(self, north_m: float, east_m: float,
+                      t_hint_s: float | None = None) -> float:
+        """The distance to closest()'s point, without building it: the flight loop
+        scores every sample with it."""
+        return self._nearest(north_m, east_m, t_hint_s)[1]
+
+    def _nearest(self, north_m: float, east_m: float,
+                 t_hint_s: float | None) -> tuple[float, float]:
+        """(arc length, distance) of the nearest path point, as closest() documents."""
         hint = None if t_hint_s is None else self.speed_mps * (t_hint_s - self.start_time_s)
-        best: tuple[float, float] | None = None
+        best: tuple[float, float, float] | None = None
         for s in self._candidates(north_m, east_m):
             n, e, *_ = self._locate(s)
             dist = math.hypot(n - north_m, e - east_m)
             jump = 0.0 if hint is None else abs(self._lap_nearest(s, hint) - hint)
             score = dist + 1e-3 * jump
             if best is None or score < best[0]:
-                best = (score, s)
+                best = (score, s, dist)
         assert best is not None
         s = best[1] if hint is None else self._lap_nearest(best[1], hint)
-        return self._point(self.start_time_s + s / self.speed_mps, s)
+        return s, best[2]
 
     def _candidates(self, n: float, e: float) -> list[float]:
         out = [start + seg.nearest_s(n, e) for start, seg in zip(self._starts, self.segments,

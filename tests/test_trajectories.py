@@ -105,6 +105,21 @@ def test_closest_gives_cross_track_and_time() -> None:
     assert math.hypot(near.north_m, near.east_m - 900.0) == pytest.approx(0.0, abs=1e-6)
 
 
+def test_cross_track_is_the_distance_to_the_closest_point() -> None:
+    import random
+
+    rng = random.Random(7)
+    paths = [circle(), s_curve(), waypoints([[0, 0], [600, 0], [900, 500]], turn_radius=60.0,
+                                            loop=True), waypoints([[0, 0], [500, 100]])]
+    for path in paths:
+        for _ in range(200):
+            n, e = rng.uniform(-1200, 1200), rng.uniform(-1200, 1200)
+            hint = rng.uniform(-10.0, 300.0)
+            near = path.closest(n, e, t_hint_s=hint)
+            assert path.cross_track_m(n, e, hint) == pytest.approx(
+                math.hypot(near.north_m - n, near.east_m - e), abs=1e-9)
+
+
 def test_anchored_moves_and_turns_the_path() -> None:
     c = circle().anchored(100.0, 200.0, course_rad=math.pi / 2, time_s=5.0)
     r = c.reference(5.0)
