@@ -30,6 +30,7 @@ import threading
 import time
 from collections.abc import Mapping
 from dataclasses import asdict, fields
+from pathlib import Path
 from typing import Any
 
 from mavlink_bridge import ids, keys
@@ -79,9 +80,12 @@ class RelayProcess:
         self._reported = (0, 0)
         self._dead = False
         args = json.dumps({"settings": asdict(settings), "sysid": sysid, "role": role})
+        env = dict(os.environ)  # the child imports this package from where we did
+        root = str(Path(__file__).resolve().parents[1])
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
         self._proc = subprocess.Popen(
             [sys.executable, "-m", "mavlink_bridge.relay_process", args],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, close_fds=True)
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, close_fds=True, env=env)
         assert self._proc.stdin is not None and self._proc.stdout is not None
         self._fd = self._proc.stdin.fileno()
         answer = self._read_answer(start_timeout_s)
