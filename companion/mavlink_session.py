@@ -184,7 +184,6 @@ class CompanionSession:
         self.on_status: list[Callable[[VehicleStatus], None]] = []
         self._stop = threading.Event()
         self._t_rx = 0.0
-        self._pumping = False  # in flight: _poll reads the link itself (Link.foreground)
         self._other_mode_beats = 0
         self._rejected_vehicle = 0
         self._rejected_local = 0
@@ -214,7 +213,7 @@ class CompanionSession:
             left = deadline - time.monotonic()
             if left <= 0 or self._stop.is_set():
                 return msgs
-            if self._pumping:  # in flight: this thread reads the sockets itself
+            if self.link.in_foreground:  # in flight: this thread reads the sockets itself
                 self.link.pump(min(left, _POLL_S))
                 continue
             # sleep until the next position sample: one wake-up per tick, not per message;
@@ -390,11 +389,7 @@ class CompanionSession:
         reason = ""
         t_wall0 = time.perf_counter()
         with self.link.foreground():
-            self._pumping = True
-            try:
-                reason = self._fly_samples(loop, anchor, tally, status, end_s)
-            finally:
-                self._pumping = False
+            reason = self._fly_samples(loop, anchor, tally, status, end_s)
         wall_s = time.perf_counter() - t_wall0
         status.close()
         if reason == "duration":

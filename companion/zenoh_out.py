@@ -55,7 +55,7 @@ class ZenohTelemetry:
             self.relay.publish_tracking(TrackingSample(
                 sample.time_s, sample.ref_north_m, sample.ref_east_m, sample.ref_altitude_m,
                 sample.error_m, xt, self.controller, sample.compute_us, latency_us, seq))
-        self.relay.flush()
+        self.relay.hand_over()
 
     def on_status(self, status: VehicleStatus) -> None:
         link = self._link
@@ -65,7 +65,7 @@ class ZenohTelemetry:
             health = {"alive": link.peer_alive(self.sysid, ids.MAV_COMP_ID_AUTOPILOT1),
                       "received": c.received, "lost": c.lost, "bad_crc": c.bad_crc}
         self.relay.set_status(mode=status.mode, armed=status.armed, link=health)
-        self.relay.flush()
+        self.relay.hand_over()
 
     def close(self) -> None:
         self.relay.close()

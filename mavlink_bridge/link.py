@@ -349,6 +349,11 @@ class Link:
                 self._foreground.clear()
                 self._wake()
 
+    @property
+    def in_foreground(self) -> bool:
+        """Inside foreground(): the I/O thread does not read, pump() must."""
+        return self._foreground.is_set()
+
     def pump(self, timeout_s: float) -> int:
         """Inside foreground(): wait up to timeout_s for data on any endpoint, read all
         of it, parse and queue it (recv/drain/subscriptions see it as from the I/O
@@ -358,17 +363,12 @@ class Link:
             for t in self._transports:
                 t.maintain(now)
             self._next_maintain = now + _MAINTAIN_S
-        fd_map = {fd: i for i, t in enumerate(self._transports) for fd in t.fds()}
+        fd_map = self._fd_map()
         try:
             ready, _, _ = select.select(list(fd_map), [], [], max(0.0, timeout_s))
         except (OSError, ValueError):  # an fd closed under us: the next call rebuilds
             return 0
-        queued = 0
-        for fd in ready:
-            index = fd_map[fd]
-            for key, data in self._transports[index].read(fd):
-                queued += self._feed(index, key, data)
-        return queued
+        return self._read_ready(ready, fd_map)
 
     def _wake(self) -> None:
         with contextlib.suppress(OSError):
@@ -444,14 +444,14 @@ class Link:
         next_beat, next_flush = now, now + 1.0
         while not self._stop.is_set():
             try:
-                if self._foreground.is_set():  # the foreground owner reads and maintains
+                parked = self._foreground.is_set()  # its owner reads and maintains
+                if parked:
                     self._io_parked.set()
-                    next_beat = self._parked_cycle(next_beat)
-                    continue
-                next_beat = self._cycle(next_beat)
+                next_beat = self._cycle(next_beat, read=not parked)
                 now = time.monotonic()
-                for t in self._transports:
-                    t.maintain(now)
+                if not parked:
+                    for t in self._transports:
+                        t.maintain(now)
                 if self._tlog is not None and now >= next_flush:
                     self._tlog.flush()
                     next_flush = now + 1.0
@@ -461,8 +461,24 @@ class Link:
                     self._n["io_errors"] += 1
                 time.sleep(0.01)
 
-    def _cycle(self, next_beat: float) -> float:
-        fd_map = {fd: i for i, t in enumerate(self._transports) for fd in t.fds()}
+    def _fd_map(self) -> dict[int, int]:
+        """Every endpoint's file descriptors -> the endpoint's index."""
+        return {fd: i for i, t in enumerate(self._transports) for fd in t.fds()}
+
+    def _read_ready(self, ready: list[int], fd_map: dict[int, int]) -> int:
+        """Read, parse and queue what waits on the ready endpoint fds; messages queued."""
+        queued = 0
+        for fd in ready:
+            index = fd_map.get(fd)
+            if index is not None:
+                for key, data in self._transports[index].read(fd):
+                    queued += self._feed(index, key, data)
+        return queued
+
+    def _cycle(self, next_beat: float, *, read: bool = True) -> float:
+        """One wait of the I/O thread: reading the endpoints (unless a foreground()
+        owner does), and the heartbeat when due."""
+        fd_map = self._fd_map() if read else {}
         spec = self._heartbeat
         wait = _MAX_WAIT_S
         if spec is not None:
@@ -471,30 +487,10 @@ class Link:
             ready, _, _ = select.select([self._wake_r, *fd_map], [], [], wait)
         except (OSError, ValueError):  # an fd closed under us: rebuild the map
             ready = []
-        for fd in ready:
-            if fd == self._wake_r:
-                with contextlib.suppress(OSError):
-                    os.read(self._wake_r, 64)
-            elif fd in fd_map:
-                index = fd_map[fd]
-                for key, data in self._transports[index].read(fd):
-                    self._feed(index, key, data)
-        now = time.monotonic()
-        if spec is not None and now >= next_beat:
-            self._send_heartbeat(spec)
-            next_beat = max(next_beat + spec.period_s, now)
-        return next_beat
-
-    def _parked_cycle(self, next_beat: float) -> float:
-        """While a foreground() owner reads: only the heartbeat (and the tlog flush)."""
-        spec = self._heartbeat
-        wait = _MAX_WAIT_S
-        if spec is not None:
-            wait = min(wait, max(0.0, next_beat - time.monotonic()))
-        ready, _, _ = select.select([self._wake_r], [], [], wait)
-        if ready:
+        if self._wake_r in ready:
             with contextlib.suppress(OSError):
                 os.read(self._wake_r, 64)
+        self._read_ready(ready, fd_map)
         now = time.monotonic()
         if spec is not None and now >= next_beat:
             self._send_heartbeat(spec)

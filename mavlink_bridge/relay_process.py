@@ -45,8 +45,8 @@ CHILD_NICENESS = 19
 autopilot) wants the core, they win; telemetry is best effort."""
 START_TIMEOUT_S = 15.0
 MAX_BATCH_ITEMS = 64
-"""Items after which a batch goes without waiting for flush() (before the flight starts,
-messages arrive with no control step to flush them)."""
+"""Items after which a batch goes without waiting for hand_over() (before the flight starts,
+messages arrive with no control step to hand them over)."""
 
 _FRAME, _STATE, _TRACKING, _STATUS, _COUNTS, _DICT = range(6)
 _HEADER = struct.Struct("<I")
@@ -57,7 +57,7 @@ _TRACKING_TUPLE = operator.attrgetter(*(f.name for f in fields(TrackingSample)))
 class RelayProcess:
     """The caller's side: the publish_* and set_status of a Relay, feeding a child.
 
-    Not thread-safe: one thread (the control loop) calls it. Call flush() once per step
+    Not thread-safe: one thread (the control loop) calls it. Call hand_over() once per step
     (publish_state and publish_tracking do not write by themselves).
     """
 
@@ -72,7 +72,8 @@ class RelayProcess:
         self.sent_batches = 0
         self.dropped_batches = 0
         self.skipped = 0  # samples not handed over: no subscriber for their key
-        self._skip: set[object] = set()  # "state", "tracking", (sysid, compid, NAME)
+        self._skip: set[str] = set()  # keys the child says nobody subscribes to
+        self._mavlink_keys: dict[tuple[int, int, str], str] = {}
         self._answers = b""  # the child's lines not yet read to their end
         self._batch: list[tuple[int, Any]] = []
         self._pending = b""
@@ -125,10 +126,14 @@ class RelayProcess:
     # -- what the control loop calls ---------------------------------------------------
     def publish_message(self, msg: Message) -> None:
         """Queue a received message (its raw frame; the child parses it again)."""
-        if self._skip and (msg.get_srcSystem(), msg.get_srcComponent(),
-                           msg.get_type()) in self._skip:
-            self.skipped += 1
-            return
+        if self._skip:
+            src = (msg.get_srcSystem(), msg.get_srcComponent(), msg.get_type())
+            key = self._mavlink_keys.get(src)
+            if key is None:
+                key = self._mavlink_keys[src] = keys.mavlink_key(*src)
+            if key in self._skip:
+                self.skipped += 1
+                return
         self._add((_FRAME, bytes(msg.get_msgbuf())))
 
     def publish_mavlink(self, msg_dict: Mapping[str, Any]) -> None:
@@ -137,28 +142,28 @@ class RelayProcess:
         self._add((_DICT, dict(msg_dict)))
 
     def publish_state(self, state: VehicleState, seq: int) -> None:
-        if "state" in self._skip:
+        if self._state_key in self._skip:
             self.skipped += 1
             return
         self._add((_STATE, (seq, _STATE_TUPLE(state))))
 
     def publish_tracking(self, sample: TrackingSample) -> None:
-        if "tracking" in self._skip:
+        if self._tracking_key in self._skip:
             self.skipped += 1
             return
         self._add((_TRACKING, _TRACKING_TUPLE(sample)))
 
     def set_status(self, **fields_: Any) -> None:
-        """Fields of fwuav/<sysid>/status (as Relay.set_status); sent with the next flush
+        """Fields of fwuav/<sysid>/status (as Relay.set_status); sent with the next hand_over()
         and never dropped (a dropped batch's status rides on the next one)."""
         self._add((_STATUS, fields_))
 
     def _add(self, item: tuple[int, Any]) -> None:
         self._batch.append(item)
         if len(self._batch) >= MAX_BATCH_ITEMS:
-            self.flush()
+            self.hand_over()
 
-    def flush(self) -> None:
+    def hand_over(self) -> None:
         """Hand the batch to the child without waiting. While an earlier batch is still
         part-written (the pipe is full: the child is behind) the new one is dropped and
         counted, so at most one batch ever waits here."""
@@ -195,24 +200,10 @@ class RelayProcess:
         *lines, self._answers = self._answers.split(b"\n")
         for line in lines:
             flag, _, key = line.decode(errors="replace").partition(" ")
-            what = self._key_of(key)
-            if what is None:
-                continue
             if flag == "0":
-                self._skip.add(what)
+                self._skip.add(key)
             else:
-                self._skip.discard(what)
-
-    def _key_of(self, key: str) -> object:
-        if key == self._state_key:
-            return "state"
-        if key == self._tracking_key:
-            return "tracking"
-        parts = key.split("/")
-        if len(parts) == 4 and parts[0] == "mavlink" and parts[1].isdigit() \
-                and parts[2].isdigit():
-            return (int(parts[1]), int(parts[2]), parts[3])
-        return None
+                self._skip.discard(key)
 
     def _write_pending(self) -> bool:
         """Write what waits; True when all of it went. A full pipe keeps the rest (a
@@ -242,13 +233,13 @@ class RelayProcess:
 
     def close(self, timeout_s: float = 3.0) -> None:
         """Send what waits (up to timeout_s), end the child cleanly, kill it if it lingers."""
-        self.flush()
+        self.hand_over()
         deadline = time.monotonic() + timeout_s
         while self._pending and not self._dead and time.monotonic() < deadline:
             if not self._write_pending():
                 select.select([], [self._fd], [], 0.05)
         if self._batch or self._status_carry:  # what a full pipe held back at the end
-            self.flush()
+            self.hand_over()
         assert self._proc.stdin is not None
         with contextlib.suppress(OSError):
             self._proc.stdin.close()

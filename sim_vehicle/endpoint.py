@@ -108,8 +108,6 @@ class VehicleEndpoint:
         unix_epoch_s: float | None = None,
     ) -> None:
         self.firmware, self.link, self.origin = firmware, link, origin
-        self._climb: tuple[float, float] | None = None  # (time, altitude) of the last
-        # velocity-with-climb setpoint's altitude target
         self.system_id, self.component_id = link.source_system, link.source_component
         self.unix_epoch_s = time.time() if unix_epoch_s is None else unix_epoch_s
         self.streams = StreamScheduler(firmware.vehicle.dt, start_s=firmware.state.time_s)
@@ -267,19 +265,16 @@ class VehicleEndpoint:
 
     def _climb_target(self, sp: VelocityClimb) -> GuidanceCommand:
         """A velocity setpoint with climb as the inner loop's guidance command: the
-        altitude target moves at the climb rate from where the last one left it; it
-        starts from the vehicle's altitude outside OFFBOARD, after a setpoint of another
-        kind, or after a gap longer than the setpoint timeout."""
+        altitude target moves at the climb rate from the last accepted setpoint's
+        altitude; it starts from the vehicle's altitude outside OFFBOARD, after a gap
+        longer than the setpoint timeout or after an attitude setpoint."""
         fw = self.firmware
-        now = fw.state.time_s
-        last = self._climb
-        if (last is None or fw.mode != "OFFBOARD" or not isinstance(fw.setpoint,
-                                                                   GuidanceCommand)
-                or now - last[0] > fw.params["COM_OF_LOSS_T"]):
-            altitude = fw.state.altitude_m
+        last, since = fw.setpoint, fw.state.time_s - fw.setpoint_time_s
+        if (fw.mode == "OFFBOARD" and isinstance(last, GuidanceCommand)
+                and since <= fw.params["COM_OF_LOSS_T"]):
+            altitude = last.altitude_m + sp.climb_mps * since
         else:
-            altitude = last[1] + sp.climb_mps * (now - last[0])
-        self._climb = (now, altitude)
+            altitude = fw.state.altitude_m
         return GuidanceCommand(sp.airspeed_mps, sp.course_rad, altitude)
 
     def _on_command(self, msg: Message) -> None:

@@ -11,7 +11,6 @@ silent, or fall back to AUTO_LOITER at given vehicle times. It records what it g
 from __future__ import annotations
 
 import math
-import os
 import signal
 import socket
 import subprocess
@@ -220,15 +219,6 @@ def stop_process(proc: subprocess.Popen[str]) -> None:
     if proc.poll() is None:
         proc.kill()
     proc.communicate(timeout=10)
-
-
-def two_cores() -> tuple[int, int] | None:
-    """Two cores this process may use (autopilot and companion are separate boards in
-    the air; here each gets a core of its own), or None on a single core or no Linux."""
-    if not hasattr(os, "sched_getaffinity"):
-        return None
-    cores = sorted(os.sched_getaffinity(0))
-    return (cores[-1], cores[-2]) if len(cores) >= 2 else None
 
 
 def start_fw_sim(companion_port: int, speedup: float = 20.0, *extra: str,

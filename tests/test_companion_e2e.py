@@ -30,8 +30,8 @@ from tests.companion_support import (
     run_companion,
     start_fw_sim,
     stop_gently,
-    two_cores,
 )
+from tools.bench_zenoh import two_cores
 
 DURATION_S = "160"
 # Real-time flights over real sockets: on a shared 2-core machine a run disturbed by

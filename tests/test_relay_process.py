@@ -86,7 +86,7 @@ def test_everything_published_reaches_zenoh_in_order(relay_and_listener):
         relay.publish_message(_frame(i % 256))
         relay.publish_state(_state(i), i)
         relay.publish_tracking(_tracking(i))
-        relay.flush()
+        relay.hand_over()
         time.sleep(0.002)
     assert wait_until(lambda: len(listener.of("fwuav/1/tracking")) == 200, 5.0)
     states = listener.of("fwuav/1/state")
@@ -117,7 +117,7 @@ def test_a_stalled_child_costs_dropped_batches_never_a_wait(relay_and_listener):
             if i == 4000:
                 relay.set_status(mode="AUTO_LOITER")  # in a batch that will be dropped
             t0 = time.perf_counter()
-            relay.flush()
+            relay.hand_over()
             worst = max(worst, time.perf_counter() - t0)
     finally:
         os.kill(relay.pid, signal.SIGCONT)
@@ -127,7 +127,7 @@ def test_a_stalled_child_costs_dropped_batches_never_a_wait(relay_and_listener):
 
     def step_until_seen() -> bool:  # the loop goes on; its telemetry flows again
         relay.publish_state(_state(9999), 9999)
-        relay.flush()
+        relay.hand_over()
         return any(s["seq"] == 9999 for s in listener.of("fwuav/1/state"))
 
     assert wait_until(step_until_seen, 5.0, poll_s=0.01)
@@ -144,7 +144,7 @@ def test_keys_nobody_subscribes_are_not_even_handed_over():
         def step(i: int) -> None:
             relay.publish_message(_frame(i % 256))
             relay.publish_state(_state(i), i)
-            relay.flush()
+            relay.hand_over()
             time.sleep(0.005)
 
         for i in range(200):  # no subscriber: the child says so, the parent stops packing
@@ -172,7 +172,7 @@ def test_a_dead_child_stops_telemetry_not_the_caller(relay_and_listener):
     assert wait_until(lambda: not relay.alive, 5.0)
     for i in range(100):
         relay.publish_state(_state(i), i)
-        relay.flush()
+        relay.hand_over()
     assert relay.counters()["dropped_batches"] >= 99
 
 

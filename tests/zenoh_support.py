@@ -180,8 +180,8 @@ class SteadyPublisher:
                 t_s, n, e, 120.0, 0.1 + 0.01 * (i % 3), 0.05, "mfpc_l1", 150.0, 900.0, i))
             if i % round(1.0 / self.period_s) == 0:
                 self.relay.publish_mavlink(heartbeat(sysid, i))
-            if hasattr(self.relay, "flush"):  # a RelayProcess hands over once per step
-                self.relay.flush()
+            if hasattr(self.relay, "hand_over"):  # a RelayProcess, once per step
+                self.relay.hand_over()
             self.sent += 1
             next_t += self.period_s
             self._stop.wait(max(0.0, next_t - time.monotonic()))

@@ -7,8 +7,7 @@ callback sleeps 50 ms per sample, in this process). Once at real time (speed-up 
 of vehicle time: the rate a real vehicle runs at) and once at speed-up 20 (60 s of
 vehicle time: 2000 samples and some 10 000 publications a second on two cores).
 Figures: the companion report's latency (position sample's arrival -> setpoint sent),
-median and p99, missed steps, and the p99
-differences to the Zenoh-off flights.
+median and p99, missed steps, and the p99 differences to the Zenoh-off flights.
 """
 
 from __future__ import annotations
@@ -54,7 +53,7 @@ def _stalled_subscriber(endpoint: str) -> Iterator[list[int]]:
         session.close()
 
 
-def _two_cores() -> tuple[int, int] | None:
+def two_cores() -> tuple[int, int] | None:
     """(autopilot core, companion core): separate boards in the air, separate cores here
     (the relay's child goes where the companion is not); None on one core."""
     if not hasattr(os, "sched_getaffinity"):
@@ -70,7 +69,7 @@ def _flight(zenoh: str, workdir: Path, speedup: float, flight_s: float) -> dict[
     report = workdir / f"report-{zenoh}.json"
     sim_args = ["--out", f"udpout:127.0.0.1:{udp}", "--tcp", f"127.0.0.1:{tcp}",
                 "--speedup", f"{speedup:g}"]
-    cores = _two_cores()
+    cores = two_cores()
     pin = "" if cores is None else f"os.sched_setaffinity(0, {{{cores[0]}}}); "
     sim = subprocess.Popen(
         [sys.executable, "-c", f"import os, sys; {pin}from sim_vehicle.cli import main; "

@@ -20,9 +20,6 @@ ALERT_STALE = "samples_stale"
 ALERT_LEFT_OFFBOARD = "left_offboard"
 OFFBOARD = "OFFBOARD"
 
-MAV_AUTOPILOT_PX4 = ids.MAV_AUTOPILOT_PX4
-MAV_AUTOPILOT_INVALID = ids.MAV_AUTOPILOT_INVALID
-
 
 def px4_mode_name(custom_mode: int) -> str:
     """PX4 custom_mode -> the bridge's mode name (mavlink_bridge.px4), or MODE<main>.<sub>
@@ -43,16 +40,16 @@ def _enum_int(value: Any) -> int | None:
         if isinstance(value.get("bits"), int):
             return value["bits"]
         if value.get("type") == "MAV_AUTOPILOT_PX4":
-            return MAV_AUTOPILOT_PX4
+            return ids.MAV_AUTOPILOT_PX4
         if value.get("type") == "MAV_AUTOPILOT_INVALID":
-            return MAV_AUTOPILOT_INVALID
+            return ids.MAV_AUTOPILOT_INVALID
     return None
 
 
 def heartbeat_mode(compid: int | None, message: dict[str, Any]) -> tuple[str, bool] | None:
     """(mode, armed) from an autopilot's HEARTBEAT, None for other components' beats."""
     autopilot = _enum_int(message.get("autopilot"))
-    if autopilot == MAV_AUTOPILOT_INVALID or (
+    if autopilot == ids.MAV_AUTOPILOT_INVALID or (
         compid != ids.MAV_COMP_ID_AUTOPILOT1 and autopilot is None
     ):
         return None
@@ -60,7 +57,7 @@ def heartbeat_mode(compid: int | None, message: dict[str, Any]) -> tuple[str, bo
     base = _enum_int(message.get("base_mode"))
     if not isinstance(custom, int) or base is None:
         return None
-    if autopilot in (None, MAV_AUTOPILOT_PX4):
+    if autopilot in (None, ids.MAV_AUTOPILOT_PX4):
         mode = px4_mode_name(custom)
     else:
         mode = f"CUSTOM{custom}"
