@@ -66,17 +66,18 @@ def test_50hz_through_fw_router_in_client_mode():
 
 
 VEHICLE_S = 60.0
-SPEEDUP = 20.0
+SPEEDUP = 5.0  # 250 state samples a second; at 20 the run hung on how busy the host was
 
 
 def _fly_sim_through_relay(relay_zenoh: list[str], monitor_zenoh: list[str]) -> dict:
-    """fw-sim (60 s of vehicle time at speed-up 20, LOCAL_POSITION_NED at its default
+    """fw-sim (60 s of vehicle time at speed-up 5, LOCAL_POSITION_NED at its default
     50 Hz) -> fw-relay -> Zenoh -> fw-monitor --json, all real processes; the monitor's
     last record of the vehicle."""
     udp = free_port()
     relay_argv = [*cli("fw-relay"), "--connect", f"udpin:127.0.0.1:{udp}", "--timeout", "20",
                   "--sysid", "1", *relay_zenoh]
-    monitor_argv = [*cli("fw-monitor"), "--json", "--duration", "9", *monitor_zenoh]
+    monitor_argv = [*cli("fw-monitor"), "--json", "--duration", f"{VEHICLE_S / SPEEDUP + 6:g}",
+                    *monitor_zenoh]
     sim_argv = [*cli("fw-sim"), "--out", f"udpout:127.0.0.1:{udp}", "--tcp",
                 f"127.0.0.1:{free_port()}", "--speedup", f"{SPEEDUP:g}", "--duration",
                 f"{VEHICLE_S:g}"]

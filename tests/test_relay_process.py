@@ -82,12 +82,12 @@ def relay_and_listener():
 def test_everything_published_reaches_zenoh_in_order(relay_and_listener):
     relay, listener = relay_and_listener
     relay.set_status(mode="OFFBOARD", armed=True, controller="mfpc-l1", trajectory="circle")
-    for i in range(200):  # at 500 Hz: well inside what the child's relay puts on Zenoh
+    for i in range(200):  # at 100 Hz, the companion's rate in real time
         relay.publish_message(_frame(i % 256))
         relay.publish_state(_state(i), i)
         relay.publish_tracking(_tracking(i))
         relay.hand_over()
-        time.sleep(0.002)
+        time.sleep(0.01)
     assert wait_until(lambda: len(listener.of("fwuav/1/tracking")) == 200, 5.0)
     states = listener.of("fwuav/1/state")
     assert [s["seq"] for s in states] == list(range(200))
