@@ -40,9 +40,9 @@ from mavlink_bridge.relay import TrackingSample, mavlink_header_key
 from mavlink_bridge.vocabulary import VehicleState
 from mavlink_bridge.zenoh_config import ZenohSettings
 
-CHILD_NICENESS = 19
-"""The child runs at the lowest priority: when the control loop (or, on one board, the
-autopilot) wants the core, they win; telemetry is best effort."""
+CHILD_NICENESS = 10
+"""The child runs below the control loop (a tenth of its weight when both want the core),
+not at the bottom: at nice 19 any busy neighbour starved telemetry to a trickle."""
 START_TIMEOUT_S = 15.0
 MAX_BATCH_ITEMS = 64
 """Items after which a batch goes without waiting for hand_over() (before the flight starts,
@@ -217,6 +217,12 @@ class RelayProcess:
             return False
         self._pending = self._pending[n:]
         return not self._pending
+
+    def skipped_keys(self) -> frozenset[str]:
+        """The keys not handed over now (the child said nobody subscribes to them); a
+        new subscriber takes that long to be heard of."""
+        self._read_answers()
+        return frozenset(self._skip)
 
     def counters(self) -> dict[str, int]:
         return {"sent_batches": self.sent_batches, "dropped_batches": self.dropped_batches,

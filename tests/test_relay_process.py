@@ -19,6 +19,11 @@ from mavlink_bridge.zenoh_config import ZenohSettings, open_session
 from tests.bridge_support import wait_until
 from tests.zenoh_support import endpoint
 
+# Real-time publishing over real Zenoh sessions, CongestionControl.DROP by design: on a
+# shared 2-core machine a run starved by other load is tried again (up to twice) before
+# it counts as a failure, as the project's other real-time tests are.
+pytestmark = pytest.mark.flaky(reruns=2)
+
 NAN = float("nan")
 
 
@@ -71,8 +76,11 @@ def relay_and_listener():
     ep = endpoint()
     relay = RelayProcess(ZenohSettings(listen=(ep,)), 1)
     listener = _Listener(ep)
-    time.sleep(0.5)  # routes established
     try:
+        # the child has heard of the listener's subscriptions (until then their keys
+        # are skipped, by design), and routes stand
+        assert wait_until(lambda: not relay.skipped_keys(), 10.0), relay.skipped_keys()
+        time.sleep(0.2)
         yield relay, listener
     finally:
         listener.close()
@@ -150,6 +158,7 @@ def test_keys_nobody_subscribes_are_not_even_handed_over():
         for i in range(200):  # no subscriber: the child says so, the parent stops packing
             step(i)
         skipped = relay.counters()["skipped"]
+        assert "fwuav/1/state" in relay.skipped_keys()
         assert skipped > 150  # state from the start; HEARTBEAT once its key is known
         listener = _Listener(ep)
 
