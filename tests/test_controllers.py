@@ -136,7 +136,7 @@ def test_mfpc_qp_matches_closed_form_when_no_bound_is_active() -> None:
     M = ((0.9 * tp, 0.02 * tp), (-0.01 * tp, 24.0 * tp))
     C = [(0.3 + 0.1 * i, -0.2 - 0.05 * i) for i in range(opt.N)]
     opt.set_model(M)
-    opt.solve(np.array(C).ravel(), 28.0, 0.0, (0.0, 0.0))
+    opt.solve(opt.linear_term_of_errors(np.array(C).ravel()), 28.0, 0.0, (0.0, 0.0))
     x = opt.qp.last_x
     exact = -np.linalg.solve(opt.hessian(), opt.q)
     lo, hi = opt.lo, opt.hi
@@ -152,7 +152,8 @@ def test_mfpc_qp_bounds_hold_when_active() -> None:
     M = ((tp, 0.0), (0.0, 25.0 * tp))
     C = [(-80.0 - 10 * i, 60.0 + 10 * i) for i in range(opt.N)]  # far behind, far off
     opt.set_model(M)
-    v, chi = opt.solve(np.array(C).ravel(), 34.0, 0.01, (0.0, 0.0))
+    v, chi = opt.solve(opt.linear_term_of_errors(np.array(C).ravel()), 34.0, 0.01,
+                       (0.0, 0.0))
     x = opt.qp.last_x
     A = opt.A.toarray()
     tol = 1e-3
@@ -268,3 +269,16 @@ def test_clamp_and_unwrap_helpers() -> None:
     assert base.clamp(5.0, 0.0, 1.0) == 1.0
     ref = circle().reference(0.0)
     assert base.path_errors(_state(n=-10.0, e=-2.0), ref) == pytest.approx((10.0, 2.0))
+
+
+def test_mfpc_free_response_features_give_the_stage_errors() -> None:
+    """q comes from six features; they must stand for e + i d + i^2 / 2 f at step i."""
+    opt = _optimiser()
+    z = (0.7, -1.3, 0.25, 0.04, -0.01, 0.003)
+    c = opt.free_basis @ np.array(z)
+    for i in range(1, opt.N + 1):
+        assert np.isclose(c[2 * i - 2], z[0] + i * z[2] + 0.5 * i * i * z[4])
+        assert np.isclose(c[2 * i - 1], z[1] + i * z[3] + 0.5 * i * i * z[5])
+    k = np.linspace(-0.2, 0.3, 2 * opt.N)
+    np.testing.assert_allclose(opt.linear_term(z, k),
+                               opt.linear_term_of_errors(c + opt.Lm @ k), rtol=1e-12)

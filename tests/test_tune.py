@@ -48,3 +48,24 @@ def test_a_tiny_search_writes_its_table(tmp_path) -> None:
     assert r.returncode == 0, r.stderr
     text = table.read_text()
     assert "| pid | 6 | 2 |" in text and "`pid.cross_kp`" in text
+
+
+def test_a_search_in_the_wind_writes_its_own_file_only(tmp_path) -> None:
+    """--wind/--out: a sensitivity study that leaves the project's gains alone."""
+    before = DEFAULT_GAINS_PATH.read_bytes()
+    out, table = tmp_path / "gains_wind.toml", tmp_path / "t.md"
+    r = subprocess.run([sys.executable, "-m", "tools.tune", "--controllers", "pid",
+                        "--budget", "2", "--jobs", "1", "--wind", "steady:3,90",
+                        "--out", str(out), "--table", str(table)],
+                       capture_output=True, text=True, timeout=300, check=False)
+    assert r.returncode == 0, r.stderr
+    assert DEFAULT_GAINS_PATH.read_bytes() == before
+    assert out.read_text().startswith("# Written by `python -m tools.tune")
+    assert load_gains(out, controller="pid").pid.cross_kp > 0.0
+    assert "in wind steady:3,90 (a sensitivity study" in table.read_text()
+
+
+def test_a_bad_wind_is_refused_with_its_reason() -> None:
+    r = subprocess.run([sys.executable, "-m", "tools.tune", "--wind", "gale"],
+                       capture_output=True, text=True, timeout=60, check=False)
+    assert r.returncode == 2 and "wind" in r.stderr and "Traceback" not in r.stderr

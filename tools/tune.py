@@ -1,9 +1,12 @@
 """The one gain search every controller gets: same budget, same method, same objective.
 
     python -m tools.tune [--controllers ...] [--budget N] [--jobs J] [--seed S]
-                         [--table docs/tuning.md] [--write]
+                         [--table docs/tuning.md] [--write | --out FILE] [--wind SPEC]
 
 Scenario: the no-wind circle only; the other scenarios fly the gains frozen here.
+`--wind crosswind --out FILE --table T` runs the same search in eq 27's wind and writes
+its gains to FILE, for a sensitivity study (what each law reaches when tuned in the
+wind, `fw-reproduce --gains FILE`); it never touches config/gains.toml.
 Objective: J = RMSE over the run + RMSE after 20 s from the Table II start (both targets
 of the paper's table) + RMSE after 20 s from a start 10 m outside the circle (so that a
 gain set that only works from a perfect start is not picked); a diverged flight scores
@@ -41,8 +44,10 @@ from companion.controllers.gains import (
 )
 from companion.flight_loop import FlightLoop, fly_in_process
 from companion.trajectories import load_trajectory
+from mavlink_bridge.errors import ConfigError
 from mavlink_bridge.vocabulary import VehicleState
 from sim_vehicle.vehicle import TABLE_II, SimVehicle
+from sim_vehicle.wind import parse_wind
 from tools.reproduce import fly
 
 OFFSET_M = 10.0
@@ -119,16 +124,17 @@ def put(data: dict[str, Any], path: str, value: float) -> None:
     container[index] = value
 
 
-def evaluate(controller: str, data: dict[str, Any]) -> float:
-    """J = whole-run RMSE + settled RMSE on the no-wind circle (inf if it diverged)."""
+def evaluate(controller: str, data: dict[str, Any], wind: str = "none") -> float:
+    """J = whole-run RMSE + settled RMSE + settled RMSE from the offset start, on the
+    circle in `wind` (the protocol's: none); inf if a flight diverged."""
     try:
         gains = gains_from_dict(data)
     except ValueError:
         return math.inf
-    r = fly(controller, load_trajectory("circle"), "none", 160.0, gains).result
-    off = fly_in_process(OffsetStart(), FlightLoop(make_controller(controller, gains),
-                                                   load_trajectory("circle"), xtrack=False),
-                         160.0)
+    r = fly(controller, load_trajectory("circle"), wind, 160.0, gains).result
+    off = fly_in_process(OffsetStart(wind=parse_wind(wind)),
+                         FlightLoop(make_controller(controller, gains),
+                                    load_trajectory("circle"), xtrack=False), 160.0)
     values = (r.rmse_m, r.rmse_settled_m, off.rmse_settled_m)
     if r.diverged or off.diverged or not all(math.isfinite(v) for v in values):
         return math.inf
@@ -152,7 +158,8 @@ class Outcome:
     wall_s: float
 
 
-def search(controller: str, base: dict[str, Any], budget: int, seed: int) -> Outcome:
+def search(controller: str, base: dict[str, Any], budget: int, seed: int,
+           wind: str = "none") -> Outcome:
     """(1+1)-ES with the 1/5 success rule in the unit cube of the controller's knobs."""
     t0 = time.perf_counter()
     knobs = SPACES[controller]
@@ -163,7 +170,7 @@ def search(controller: str, base: dict[str, Any], budget: int, seed: int) -> Out
         data = copy.deepcopy(base)
         for k, ui in zip(knobs, u, strict=True):
             put(data, k.path, k.from_unit(ui))
-        return evaluate(controller, data)
+        return evaluate(controller, data, wind)
 
     start = best = score(x)
     sigma, evals, successes, window = 0.15, 1, 0, 0
@@ -184,13 +191,22 @@ def search(controller: str, base: dict[str, Any], budget: int, seed: int) -> Out
                    time.perf_counter() - t0)
 
 
-def write_table(path: pathlib.Path, outcomes: list[Outcome], budget: int, seed: int) -> None:
-    lines = ["# Gain search (no-wind circle only)", "",
-             f"Produced by `python -m tools.tune --budget {budget} --seed {seed}`: the same "
+def write_table(path: pathlib.Path, outcomes: list[Outcome], budget: int, seed: int,
+                wind: str = "none", command: str = "") -> None:
+    if wind == "none":
+        title = "# Gain search (no-wind circle only)"
+        scope = ("no-wind circle only); the gains are then frozen for every other "
+                 "scenario.")
+    else:
+        title = f"# Gain search in wind {wind} (a sensitivity study, not the protocol)"
+        scope = (f"circle in wind {wind}); these gains are not the project's: they show "
+                 "what each law reaches when tuned in that wind.")
+    command = command or f"python -m tools.tune --budget {budget} --seed {seed}"
+    lines = [title, "",
+             f"Produced by `{command}`: the same "
              "(1+1)-ES, budget and objective for every controller (J, metres = whole-run "
              "RMSE + RMSE after 20 s from Table II + RMSE after 20 s from a start 10 m "
-             "outside the circle; no-wind circle only); the gains are then frozen for "
-             "every other scenario.", "",
+             "outside the circle; " + scope, "",
              "| controller | knobs | flights | J at start | J best | search wall s |",
              "|---|---|---|---|---|---|"]
     for o in outcomes:
@@ -211,7 +227,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--jobs", type=int, default=2, help="controllers searched in parallel")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--table", default="docs/tuning.md")
-    p.add_argument("--write", action="store_true", help="write the best gains back")
+    p.add_argument("--wind", default="none",
+                   help="wind of the search (sensitivity studies; the protocol is none)")
+    out = p.add_mutually_exclusive_group()
+    out.add_argument("--write", action="store_true", help="write the best gains back")
+    out.add_argument("--out", metavar="FILE",
+                     help="write config/gains.toml with the best gains to FILE instead")
     args = p.parse_args(argv)
     names = [c for c in args.controllers.split(",") if c]
     unknown = [c for c in names if c not in SPACES]
@@ -219,19 +240,33 @@ def main(argv: list[str] | None = None) -> int:
         print(f"tools.tune: error: unknown controller(s) {unknown} or budget < 1",
               file=sys.stderr)
         return 2
+    try:
+        parse_wind(args.wind)
+    except ConfigError as exc:
+        print(f"tools.tune: error: {exc}", file=sys.stderr)
+        return 2
     base = tomllib.loads(DEFAULT_GAINS_PATH.read_text(encoding="utf-8"))
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        futures = [pool.submit(search, n, resolve_shared(base, n), args.budget, args.seed)
-                   for n in names]
+        futures = [pool.submit(search, n, resolve_shared(base, n), args.budget, args.seed,
+                               args.wind) for n in names]
         outcomes = [f.result() for f in futures]
     for o in outcomes:
         print(f"{o.controller:<8} J {o.start_j:.4f} -> {o.best_j:.4f} in {o.evaluations} "
               f"flights ({o.wall_s:.0f} s)")
-    write_table(pathlib.Path(args.table), outcomes, args.budget, args.seed)
-    if args.write:
+    command = "python -m tools.tune " + " ".join(argv if argv is not None else sys.argv[1:])
+    write_table(pathlib.Path(args.table), outcomes, args.budget, args.seed, args.wind,
+                command.strip())
+    if args.write or args.out:
         from tools.tune_write import write_gains
 
-        write_gains(DEFAULT_GAINS_PATH, outcomes)
+        target = DEFAULT_GAINS_PATH
+        if args.out:
+            target = pathlib.Path(args.out)
+            target.write_text(f"# Written by `{command.strip()}`: a sensitivity study's "
+                              "gains, not the project's (config/gains.toml).\n"
+                              + DEFAULT_GAINS_PATH.read_text(encoding="utf-8"),
+                              encoding="utf-8")
+        write_gains(target, outcomes)
     return 0
 
 

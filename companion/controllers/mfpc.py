@@ -96,6 +96,14 @@ class RollingOptimiser:
         self.lo[1:n:2], self.hi[1:n:2] = -self.course_dev_max, self.course_dev_max
         dv = limits.airspeed_rate_max_mps2 * self.tp
         self.lo[n::2], self.hi[n::2] = -dv, dv
+        # the stage errors with v = 0 and the correction frozen are linear in
+        # z = (e_along, e_cross, d_along, d_cross, f_along, f_cross): step i sees
+        # e + i d + i^2 / 2 f (see MfpcController._free_features)
+        i = np.repeat(np.arange(1.0, N + 1), 2)
+        even = np.tile([1.0, 0.0], N)
+        odd = 1.0 - even
+        self.free_basis = np.column_stack([even, odd, i * even, i * odd,
+                                            0.5 * i * i * even, 0.5 * i * i * odd])
         self.set_model(((self.tp, 0.0), (0.0, 25.0 * self.tp)))
         self.q = np.zeros(n)
         self.qp = FastQp(sp.csc_matrix((self.P_values, (self._rows, self._cols)),
@@ -118,7 +126,19 @@ class RollingOptimiser:
         H = 2.0 * G_cl.T @ WG + self._const
         self.P_values = H[self._rows, self._cols]
         self._qc = 2.0 * WG.T @ self.A_cl  # q = _qc @ (c + Lm k)
+        self._q_free = self._qc @ self.free_basis  # q = _q_free z + _q_k k
+        self._q_k = self._qc @ self.Lm
         self._p_dirty = True
+
+    def linear_term(self, z: tuple[float, ...], k: np.ndarray | None) -> np.ndarray:
+        """q for the free-response features z (see free_basis) and the correction's
+        constant k: one small product per sample instead of building the stage errors."""
+        q = self._q_free @ np.array(z)
+        return q if k is None else q + self._q_k @ k
+
+    def linear_term_of_errors(self, c: np.ndarray) -> np.ndarray:
+        """q for stage errors c given outright (v = 0, correction frozen, plus Lm k)."""
+        return self._qc @ c
 
     def hessian(self) -> np.ndarray:
         """The full Hessian of the last QP (for checks against a closed-form solve)."""
@@ -126,16 +146,16 @@ class RollingOptimiser:
         H[self._rows, self._cols] = self.P_values
         return H + np.triu(H, 1).T
 
-    def solve(self, c: np.ndarray, airspeed_c: float, course_step: float,
+    def solve(self, q: np.ndarray, airspeed_c: float, course_step: float,
               prev: tuple[float, float]) -> tuple[float, float]:
         """First input v_0 = (airspeed, course) deviation, for the model of `set_model`.
 
-        c: predicted stage errors with v = 0 and the correction frozen, plus Lm k;
-        airspeed_c: the correction's airspeed; course_step: its course change per step
-        (for the rate bound); prev: the deviation applied last (returned on failure).
+        q: the linear term (`linear_term` or `linear_term_of_errors`); airspeed_c:
+        the correction's airspeed; course_step: its course change per step (for the
+        rate bound); prev: the deviation applied last (returned on failure).
         """
         lim, n = self.limits, self.n
-        self.q = q = self._qc @ c
+        self.q = q
         lo, hi = self.lo, self.hi
         lo[0:n:2] = lim.airspeed_min_mps - airspeed_c
         hi[0:n:2] = lim.airspeed_max_mps - airspeed_c
@@ -174,12 +194,10 @@ class MfpcController(SampledController):
             self._set_model(state, ref)
         v_c, chi_c = self._correction(state, ref, dt)
         rate = self._course_rate(state, ref)
-        x0, c = self._free_errors(state, ref, (v_c - v_now, chi_c - chi_now),
-                                  (rate - ref.speed_mps * ref.curvature_1pm) * tp)
-        k = self._feedback_constant(state, ref, x0)
-        if k is not None:
-            c = c + self.opt.Lm @ k
-        self._dev = self.opt.solve(c, v_c, rate * tp, self._dev)
+        x0, z = self._free_features(state, ref, (v_c - v_now, chi_c - chi_now),
+                                    (rate - ref.speed_mps * ref.curvature_1pm) * tp)
+        q = self.opt.linear_term(z, self._feedback_constant(state, ref, x0))
+        self._dev = self.opt.solve(q, v_c, rate * tp, self._dev)
         return v_c + self._dev[0], chi_c + self._dev[1]
 
     def _set_model(self, state: VehicleState, ref: ReferencePoint) -> None:
@@ -196,18 +214,20 @@ class MfpcController(SampledController):
                             (sr * p11 + cr * p21, sr * p12 + cr * p22)),
                            self._feedback_matrix(state, ref))
 
-    def _free_errors(self, state: VehicleState, ref: ReferencePoint,
-                     jump: tuple[float, float], f_rel: float) -> tuple[
-                         tuple[float, float, float, float], np.ndarray]:
-        """Today's path-frame error and its rate (x0), and the stage errors p(k+i) -
-        p_ref(k+i), i = 1..N, for v = 0 with the correction's feedback frozen.
+    def _free_features(self, state: VehicleState, ref: ReferencePoint,
+                       jump: tuple[float, float], f_rel: float) -> tuple[
+                           tuple[float, float, float, float], tuple[float, ...]]:
+        """Today's path-frame error and its rate (x0), and the features z of the stage
+        errors p(k+i) - p_ref(k+i) = e + i d + i^2 / 2 f, i = 1..N, for v = 0 with the
+        correction's feedback frozen (the sum over steps m < i of the ramp (m + 1/2) f
+        is i^2 / 2 f).
 
         In the frame that turns with the reference: a vehicle holding its course
         relative to the reference's keeps its increments, the reference's own are
         (V_ref Tp, 0); f_rel is the correction's course change per step beyond the
         reference's (zero when it turns at the reference's rate).
         """
-        tp, N = self.g.prediction_step_s, self.g.horizon
+        tp = self.g.prediction_step_s
         (m11, m12), (m21, m22) = self.opt.M
         c, s = math.cos(ref.course_rad), math.sin(ref.course_rad)
         en, ee = state.north_m - ref.north_m, state.east_m - ref.east_m
@@ -217,12 +237,7 @@ class MfpcController(SampledController):
         # increments per step: measured, minus the reference's, plus the jump to u_c
         da = ra * tp + m11 * jump[0] + m12 * jump[1]
         dc = rc * tp + m21 * jump[0] + m22 * jump[1]
-        fa, fc = m12 * f_rel, m22 * f_rel
-        out = np.empty(2 * N)
-        for i in range(1, N + 1):  # sum over steps m < i of the ramp (m + 1/2) f is i^2/2
-            out[2 * i - 2] = ea + i * da + 0.5 * i * i * fa
-            out[2 * i - 1] = ec + i * dc + 0.5 * i * i * fc
-        return (ea, ec, ra, rc), out
+        return (ea, ec, ra, rc), (ea, ec, da, dc, m12 * f_rel, m22 * f_rel)
 
     def _feedback_matrix(self, state: VehicleState, ref: ReferencePoint) -> np.ndarray | None:
         """Kx of the correction's law du_c = Kx x + k over the horizon (None: open loop)."""

@@ -28,6 +28,8 @@ class MfpcL1Controller(MfpcController):
         super().__init__(gains)
         self.l1 = gains.mfpc_l1
         self._chi_c = 0.0
+        self._k_pattern = np.zeros(2 * self.g.horizon)  # e_0 enters steps m >= 1
+        self._k_pattern[3::2] = 1.0
 
     def _reset_correction(self, state: VehicleState, reference: ReferencePoint) -> None:
         self._chi_c = unwrap_near(reference.course_rad, self.command_course_rad)
@@ -60,11 +62,8 @@ class MfpcL1Controller(MfpcController):
     def _feedback_constant(self, state: VehicleState, ref: ReferencePoint,
                            x0: tuple[float, float, float, float]) -> np.ndarray:
         """The j = 1 term's e_0: today's cross error."""
-        N = self.g.horizon
         _, k2 = self._gains(state, ref)
-        k = np.zeros(2 * N)
-        k[3::2] = k2 * x0[1]
-        return k
+        return self._k_pattern * (k2 * x0[1])
 
     def _correction(self, state: VehicleState, ref: ReferencePoint,
                     dt: float) -> tuple[float, float]:
