@@ -56,3 +56,14 @@ def test_crosswind_estimate_is_between_zero_and_the_wind_amplitude() -> None:
     # in still air the same QP gives only the start-up error, which the strict start
     # bound already floors
     assert whole > circle_start_bound().rmse_lower_bound_m
+
+
+def test_crosswind_without_foresight_is_capped_by_the_airspeed_command_rate() -> None:
+    """Eq 27's along-track wind changes at up to 2.75 m/s^2: slewed at 2 m/s^2 even a law
+    that knows the wind now stays far above the paper's 0.64 m; at 3 m/s^2 it need not."""
+    from tools.bounds import crosswind_causal_estimate
+
+    at_limit, _ = crosswind_causal_estimate(2.0)
+    faster, _ = crosswind_causal_estimate(3.0)
+    assert 1.0 < at_limit < 1.6
+    assert faster < 0.05

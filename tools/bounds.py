@@ -68,10 +68,61 @@ def circle_start_bound(params: AirframeParams | None = None, radius_m: float = 4
     return StartBound(math.sqrt(sq / n), worst, catch_up, a0)
 
 
+def crosswind_causal_estimate(rate_max_mps2: float, tau_s: float = 0.67,
+                              radius_m: float = 450.0, omega_radps: float = math.pi / 50.0,
+                              duration_s: float = 160.0, dt: float = 0.01,
+                              settle_s: float = 20.0) -> tuple[float, tuple[float, ...]]:
+    """Along-track RMSE after settle_s of the best of a family of causal controllers
+    that know more than ours: the wind now and its rate, exactly.
+
+    The same 1-D picture as crosswind_along_track_bound, but with no foresight: the
+    airspeed command is V_ref - w - tau dw/dt (the wind's along-track part fed forward,
+    the inner loop's first-order lag tau led) + kp e + kd de/dt, slewed at rate_max
+    (the shared airspeed-command limit of config/gains.toml); the airspeed follows it
+    with lag tau (mpc.tau_airspeed_s, identified on the emulator). (kp, kd) from a grid.
+    An estimate for controllers that do not anticipate the wind, not a bound: a law
+    that learned eq 27's period could do better.
+    """
+    from sim_vehicle.wind import CrossWind
+
+    v_ref = radius_m * omega_radps
+    n = round(duration_s / dt)
+    wind = [CrossWind.lateral_mps(k * dt) * math.sin(omega_radps * k * dt) for k in range(n)]
+    va0 = math.hypot(TABLE_II.u_mps, TABLE_II.w_mps)
+    dv = rate_max_mps2 * dt
+    first = round(settle_s / dt)
+
+    def rmse(kp: float, kd: float) -> float:
+        e, v, vc, sq, w_prev = 0.0, va0, va0, 0.0, wind[0]
+        for k in range(n):
+            w = wind[k]
+            e_dot = v_ref - v - w  # > 0: falling behind
+            want = v_ref - w - tau_s * (w - w_prev) / dt + kp * e + kd * e_dot
+            w_prev = w
+            vc += dv if want - vc > dv else -dv if want - vc < -dv else want - vc
+            v += dt * (vc - v) / tau_s
+            e += dt * e_dot
+            if k >= first:
+                sq += e * e
+        return math.sqrt(sq / (n - first))
+
+    best = min((rmse(kp, kd), kp, kd) for kp in (0.01, 0.03, 0.05, 0.1, 0.3, 1.0, 3.0)
+               for kd in (0.0, 0.3, 1.0, 2.0))
+    return best[0], best[1:]
+
+
 def main() -> int:
     whole, settled = crosswind_along_track_bound()
     print(f"crosswind circle (eq 27): least along-track RMSE {whole:.4f} m over the run, "
           f"{settled:.4f} m after 20 s (1-D estimate, acceleration-limited airspeed)")
+    from companion.controllers.gains import load_gains
+
+    rate = load_gains().limits.airspeed_rate_max_mps2
+    for r in (rate, 3.0):
+        est, (kp, kd) = crosswind_causal_estimate(r)
+        print(f"crosswind circle, airspeed command slewed at {r:g} m/s^2, no foresight, wind "
+              f"known exactly now: along-track RMSE after 20 s {est:.4f} m (kp {kp:g}, "
+              f"kd {kd:g}; 1-D estimate, not a bound)")
     for dh in (0.0, 2.0):
         b = circle_start_bound(altitude_loss_m=dh)
         print(f"circle from Table II, altitude dip <= {dh:.0f} m: a_max at 25 m/s = "

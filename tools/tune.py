@@ -88,7 +88,7 @@ SPACES: dict[str, list[Knob]] = {
             Knob("pid.along_kd", 0.01, 5.0), Knob("pid.cross_kp", 1e-4, 0.3),
             Knob("pid.cross_ki", 1e-6, 0.01), Knob("pid.cross_kd", 1e-3, 0.5)],
     "mfac": [Knob("mfac.rho_airspeed", 0.01, 1.0), Knob("mfac.rho_course", 0.01, 1.0),
-             Knob("mfac.lam", 0.01, 100.0), Knob("mfac.convergence_time_s", 0.5, 30.0),
+             Knob("mfac.lam", 1e-5, 100.0), Knob("mfac.convergence_time_s", 0.5, 30.0),
              *_PPD],
     "mfpc-pd": [Knob("mfpc_pd.kp[0][0]", 1e-3, 1.0), Knob("mfpc_pd.kp[1][1]", 1e-4, 0.1),
                 Knob("mfpc_pd.kd[0][0]", 1e-3, 2.0), Knob("mfpc_pd.kd[1][1]", 1e-4, 0.5),

@@ -74,7 +74,8 @@ class FastQp:
             self.prob.update(**kwargs)
             res = self.prob.solve(raise_error=False)
             status, x, self.iterations = res.info.status_val, res.x, res.info.iter
-        if int(status) not in SOLVED or x is None or not math.isfinite(float(x.sum())):
+        # sum of a list: a numpy reduction costs more than the ten additions
+        if int(status) not in SOLVED or x is None or not math.isfinite(sum(x.tolist())):
             self.failures += 1
             return None
         self.last_x = x
