@@ -68,7 +68,7 @@ def circle_start_bound(params: AirframeParams | None = None, radius_m: float = 4
     return StartBound(math.sqrt(sq / n), worst, catch_up, a0)
 
 
-def crosswind_causal_estimate(rate_max_mps2: float, tau_s: float = 0.67,
+def crosswind_causal_estimate(rate_max_mps2: float, tau_s: float | None = None,
                               radius_m: float = 450.0, omega_radps: float = math.pi / 50.0,
                               duration_s: float = 160.0, dt: float = 0.01,
                               settle_s: float = 20.0) -> tuple[float, tuple[float, ...]]:
@@ -79,12 +79,16 @@ def crosswind_causal_estimate(rate_max_mps2: float, tau_s: float = 0.67,
     airspeed command is V_ref - w - tau dw/dt (the wind's along-track part fed forward,
     the inner loop's first-order lag tau led) + kp e + kd de/dt, slewed at rate_max
     (the shared airspeed-command limit of config/gains.toml); the airspeed follows it
-    with lag tau (mpc.tau_airspeed_s, identified on the emulator). (kp, kd) from a grid.
+    with lag tau (default: the gains' mpc.tau_airspeed_s, identified on the emulator).
+    (kp, kd) from a grid.
     An estimate for controllers that do not anticipate the wind, not a bound: a law
     that learned eq 27's period could do better.
     """
+    from companion.controllers.gains import load_gains
     from sim_vehicle.wind import CrossWind
 
+    if tau_s is None:
+        tau_s = load_gains().mpc.tau_airspeed_s
     v_ref = radius_m * omega_radps
     n = round(duration_s / dt)
     wind = [CrossWind.lateral_mps(k * dt) * math.sin(omega_radps * k * dt) for k in range(n)]

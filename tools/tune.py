@@ -191,8 +191,7 @@ def search(controller: str, base: dict[str, Any], budget: int, seed: int,
                    time.perf_counter() - t0)
 
 
-def write_table(path: pathlib.Path, outcomes: list[Outcome], budget: int, seed: int,
-                wind: str = "none", command: str = "") -> None:
+def write_table(path: pathlib.Path, outcomes: list[Outcome], wind: str, command: str) -> None:
     if wind == "none":
         title = "# Gain search (no-wind circle only)"
         scope = ("no-wind circle only); the gains are then frozen for every other "
@@ -201,7 +200,6 @@ def write_table(path: pathlib.Path, outcomes: list[Outcome], budget: int, seed: 
         title = f"# Gain search in wind {wind} (a sensitivity study, not the protocol)"
         scope = (f"circle in wind {wind}); these gains are not the project's: they show "
                  "what each law reaches when tuned in that wind.")
-    command = command or f"python -m tools.tune --budget {budget} --seed {seed}"
     lines = [title, "",
              f"Produced by `{command}`: the same "
              "(1+1)-ES, budget and objective for every controller (J, metres = whole-run "
@@ -253,16 +251,15 @@ def main(argv: list[str] | None = None) -> int:
     for o in outcomes:
         print(f"{o.controller:<8} J {o.start_j:.4f} -> {o.best_j:.4f} in {o.evaluations} "
               f"flights ({o.wall_s:.0f} s)")
-    command = "python -m tools.tune " + " ".join(argv if argv is not None else sys.argv[1:])
-    write_table(pathlib.Path(args.table), outcomes, args.budget, args.seed, args.wind,
-                command.strip())
+    command = " ".join(["python -m tools.tune", *(argv if argv is not None else sys.argv[1:])])
+    write_table(pathlib.Path(args.table), outcomes, args.wind, command)
     if args.write or args.out:
         from tools.tune_write import write_gains
 
         target = DEFAULT_GAINS_PATH
         if args.out:
             target = pathlib.Path(args.out)
-            target.write_text(f"# Written by `{command.strip()}`: a sensitivity study's "
+            target.write_text(f"# Written by `{command}`: a sensitivity study's "
                               "gains, not the project's (config/gains.toml).\n"
                               + DEFAULT_GAINS_PATH.read_text(encoding="utf-8"),
                               encoding="utf-8")
