@@ -66,12 +66,14 @@ STREAMED_MESSAGES = (TICK_MESSAGE,)
 autopilot's rate (50 Hz): no controller reads the attitude (course comes from the
 velocity), and every message the companion does not need costs it ~40 us of parsing,
 a tenth of a sample's budget at speed-up 20."""
-ATTITUDE_MODE_STREAMS = ("VFR_HUD",)
+AIRSPEED_STREAMS = ("VFR_HUD",)
 """Also at the control rate with --setpoint attitude, where the companion closes the
 airspeed -> thrust loop itself: at the autopilot's default 10 Hz a 0.1 s-old airspeed
 destabilises that loop with the tuned gains (RMSE 65 m against 0.50 m in-process); at
-100 Hz they agree within 1 %. Velocity mode leaves it at 10 Hz: every received message
-costs the link's I/O thread tens of microseconds."""
+100 Hz they agree within 1 %. And with a controller that reads the airspeed every
+sample (`Controller.reads_airspeed`: MPC, MFPC's predictor): held at 10 Hz, MFPC-L1's
+crosswind RMSE is 5.04 m against 4.33 m in-process. Otherwise it stays at 10 Hz: every
+received message costs the link's I/O thread tens of microseconds."""
 GAP_FACTOR = 1.5
 """A sample later than this many expected periods after the previous one counts missed."""
 OTHER_MODE_BEATS = 2
@@ -318,7 +320,8 @@ class CompanionSession:
         self.target = Target(self.status.system_id, self.status.component_id)
 
     def _request_streams(self) -> None:
-        names = STREAMED_MESSAGES + (ATTITUDE_MODE_STREAMS if self.attitude_loop else ())
+        fast_airspeed = self.attitude_loop is not None or self.controller.reads_airspeed
+        names = STREAMED_MESSAGES + (AIRSPEED_STREAMS if fast_airspeed else ())
         rates = dict.fromkeys(names, self.config.telemetry_rate_hz)
         self.stream_results = request_streams(self.link, rates, target=self.target)
 

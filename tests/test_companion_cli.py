@@ -62,15 +62,26 @@ def test_flight_retries_offboard_then_flies_and_hands_back(autopilot, tmp_path) 
     modes = ap.record.mode_requests
     assert modes.count("OFFBOARD") >= 2 and modes[-1] == "AUTO_LOITER", modes
     assert rep["end_reason"] == "duration" and rep["handback"] == "ACCEPTED"
-    assert rep["streams"] == {"LOCAL_POSITION_NED": "ACCEPTED"}
+    # MFPC-L1's predictor reads the airspeed every sample: VFR_HUD at the control rate too
+    assert rep["streams"] == {"LOCAL_POSITION_NED": "ACCEPTED", "VFR_HUD": "ACCEPTED"}
     period_us = 1e6 / 100.0
-    assert ap.record.interval_requests == {ids.MSG_ID_LOCAL_POSITION_NED: period_us}
+    assert ap.record.interval_requests == {ids.MSG_ID_LOCAL_POSITION_NED: period_us,
+                                           ids.MSG_ID_VFR_HUD: period_us}
     assert 9.0 < rep["sim_s"] <= 10.0 + 1e-9  # to one period after the last step
     # every 10 ms period of the flight is either a controller step or counted missed
     assert rep["steps"] + rep["missed_steps"] == 1000
     assert rep["missed_steps"] == rep["skipped_samples"]  # nothing lost on the wire
     assert rep["anchor"]["course_rad"] == pytest.approx(0.0, abs=1e-6)  # flying north
     assert rep["rmse_m"] < 5.0 and rep["rejected_setpoints"] == 0
+
+
+def test_a_law_that_does_not_read_airspeed_leaves_vfr_hud_at_its_rate(autopilot,
+                                                                      tmp_path) -> None:
+    ap, port = autopilot
+    rc, rep, err = _fly(port, tmp_path, "--duration", "3", "--controller", "pid")
+    assert rc == 0, err
+    assert rep["streams"] == {"LOCAL_POSITION_NED": "ACCEPTED"}
+    assert ap.record.interval_requests == {ids.MSG_ID_LOCAL_POSITION_NED: 1e6 / 100.0}
 
 
 @pytest.mark.parametrize("autopilot", [Script(reject_setpoints=7)], indirect=True)

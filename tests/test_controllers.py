@@ -67,6 +67,7 @@ def test_gains_file_loads_and_override_merges(tmp_path) -> None:
     ("[ppd]\neta = 3.0", "gains ppd.eta: must be in (0, 2]"),
     ("[mfpc_pd]\nkp = [[1, 2]]", "gains mfpc_pd.kp: must be a 2x2 matrix"),
     ("[pid]\nalong_kp = \"x\"", "gains pid.along_kp: must be a finite number"),
+    ("[mfpc]\npredict_from_airspeed = 1", "mfpc.predict_from_airspeed: must be true or false"),
     ("[limits]\nairspeed_min_mps = 40.0", "gains limits.airspeed_min_mps"),
     ("[mfpc]\nsample_period_s = 0.9\nprediction_step_s = 1.0", "sample_period_s: must be in"),
     ("x = [", "cannot read"),

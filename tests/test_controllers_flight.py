@@ -147,3 +147,24 @@ def test_mfpc_l1_step_time() -> None:
     times.sort()
     median_us, p99_us = times[len(times) // 2] / 1e3, times[int(0.99 * len(times))] / 1e3
     assert median_us < 300.0 and p99_us < 1500.0, (median_us, p99_us)
+
+
+def _along_weighted(predict_from_airspeed: bool) -> Gains:
+    """The reference gains with an along-track weight 50x theirs and light smoothing:
+    what a tuning that wants the start's speed deficit gone quickly would pick."""
+    g = reference_gains()
+    return dataclasses.replace(g, mfpc=dataclasses.replace(
+        g.mfpc, q_along=10.0, s_airspeed=10.0, predict_from_airspeed=predict_from_airspeed))
+
+
+def test_mfpc_airspeed_pairing_keeps_a_heavy_along_weight_stable() -> None:
+    """Counting the predicted airspeed input from the measured airspeed (the inner loop
+    lags the command) is what lets a large along-track weight settle; counted from the
+    last command the same weights keep the speed oscillating (docs in mfpc.py)."""
+    settled = {}
+    for paired in (True, False):
+        ctl = make_controller("mfpc-l1", _along_weighted(paired))
+        settled[paired] = fly(ctl, _sim(), circle(), 60.0, skip_s=30.0).position_rmse_m
+    # [paired 0.0045 m, from the command 0.25 m]
+    assert settled[True] < 0.02, settled
+    assert settled[False] > 5.0 * settled[True], settled

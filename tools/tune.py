@@ -78,7 +78,7 @@ class Knob:
         return self.low + u * (self.high - self.low)
 
 
-_QP = [Knob("mfpc.q_along", 0.01, 100.0), Knob("mfpc.q_cross", 0.01, 100.0),
+_QP = [Knob("mfpc.q_along", 0.01, 100.0), Knob("mfpc.q_cross", 0.01, 1000.0),
        Knob("mfpc.r_airspeed", 0.01, 100.0), Knob("mfpc.r_course", 1.0, 1e5),
        Knob("mfpc.s_airspeed", 0.1, 1000.0), Knob("mfpc.s_course", 1.0, 1e5),
        Knob("mfpc.prediction_step_s", 0.1, 3.0)]
@@ -86,12 +86,12 @@ _PPD = [Knob("ppd.eta", 0.05, 2.0), Knob("ppd.mu", 1e-3, 10.0)]
 SPACES: dict[str, list[Knob]] = {
     "pid": [Knob("pid.along_kp", 0.01, 3.0), Knob("pid.along_ki", 1e-4, 0.5),
             Knob("pid.along_kd", 0.01, 5.0), Knob("pid.cross_kp", 1e-4, 0.3),
-            Knob("pid.cross_ki", 1e-6, 0.01), Knob("pid.cross_kd", 1e-3, 0.5)],
+            Knob("pid.cross_ki", 1e-6, 0.1), Knob("pid.cross_kd", 1e-3, 0.5)],
     "mfac": [Knob("mfac.rho_airspeed", 0.01, 1.0), Knob("mfac.rho_course", 0.01, 1.0),
              Knob("mfac.lam", 1e-5, 100.0), Knob("mfac.convergence_time_s", 0.5, 30.0),
              *_PPD],
     "mfpc-pd": [Knob("mfpc_pd.kp[0][0]", 1e-3, 1.0), Knob("mfpc_pd.kp[1][1]", 1e-4, 0.1),
-                Knob("mfpc_pd.kd[0][0]", 1e-3, 2.0), Knob("mfpc_pd.kd[1][1]", 1e-4, 0.5),
+                Knob("mfpc_pd.kd[0][0]", 1e-3, 2.0), Knob("mfpc_pd.kd[1][1]", 1e-6, 0.5),
                 *_QP, *_PPD],
     "mfpc-l1": [Knob("mfpc_l1.l1_m", 10.0, 400.0),
                 Knob("mfpc_l1.kp_airspeed", 0.0, 1.0, log=False),

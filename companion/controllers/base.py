@@ -33,6 +33,12 @@ class Controller(ABC):
 
     name: ClassVar[str] = ""
 
+    @property
+    def reads_airspeed(self) -> bool:
+        """True when the law reads the measured airspeed every sample: over MAVLink the
+        companion then asks for VFR_HUD at the control rate, not the autopilot's 10 Hz."""
+        return False
+
     @abstractmethod
     def reset(self, state: VehicleState, reference: ReferencePoint) -> None:
         """Forget all history; the next step starts from `state`."""

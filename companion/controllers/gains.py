@@ -116,6 +116,7 @@ class MfpcGains:
     s_course: float
     course_deviation_max_rad: float
     osqp_eps: float
+    predict_from_airspeed: bool
 
     def __post_init__(self) -> None:
         _check(1 <= self.horizon <= 50, "mfpc.horizon", "must be in [1, 50]")
@@ -289,6 +290,9 @@ def _section(name: str, cls: type, table: Any) -> Any:
 
 
 def _value(key: str, hint: Any, value: Any) -> Any:
+    if hint is bool:
+        _check(isinstance(value, bool), key, f"must be true or false, got {value!r}")
+        return value
     if hint is int:
         _check(isinstance(value, int) and not isinstance(value, bool), key, "must be an integer")
         return value

@@ -22,6 +22,17 @@ with knots v_0 (now) .. v_{N-1}, so that re-solving every sample applies the pla
 it was modelled. The optimiser's input thus enters as x+ = x + Phi v (eq 14: A = I,
 B = Phi); Phi is rotated from the measured-course frame to the path frame.
 
+Which input today's increment belongs to. y(k) is measured now, so it is the increment
+of the airspeed the inner loop has reached, V_m(k), not of the last command u(k-1),
+which the loop reaches about 0.7 s later. Counting the airspeed input from u(k-1) tells
+the optimiser that the increment still to come has already arrived: it keeps asking,
+and any along-track weight large enough to remove the start's speed deficit quickly
+makes the loop oscillate. With `predict_from_airspeed` the airspeed column counts from
+the measured airspeed instead, Phi (u - [V_m(k), chi(k-1)]): a measurement (VFR_HUD's
+over MAVLink, held between its 10 Hz samples), no model. The course column stays
+paired with the last command: the course the L1 law integrates is already anchored
+to the measured track, and pairing it with the measured course flew worse.
+
 Rolling optimisation (eq 15) over V = [v_0 .. v_{N-1}]:
 
     J = sum_i e_i^T W e_i + sum_m v_m^T R v_m + sum_{m>=1} (v_m - v_{m-1})^T S (..),
@@ -52,7 +63,7 @@ from abc import abstractmethod
 import numpy as np
 import scipy.sparse as sp
 
-from companion.controllers.base import SampledController
+from companion.controllers.base import SampledController, measured_airspeed
 from companion.controllers.gains import Gains, LimitGains, MfpcGains
 from companion.controllers.mfac import CfdlData
 from companion.controllers.qp import OSQP_INFTY, FastQp, upper_pattern
@@ -180,6 +191,10 @@ class MfpcController(SampledController):
         self.opt = RollingOptimiser(g, gains.limits)
         self._dev = (0.0, 0.0)
 
+    @property
+    def reads_airspeed(self) -> bool:
+        return self.g.predict_from_airspeed
+
     def _reset(self, state: VehicleState, reference: ReferencePoint) -> None:
         self.data.reset(state, self.command_airspeed_mps, self.command_course_rad)
         self._dev = (0.0, 0.0)
@@ -194,7 +209,8 @@ class MfpcController(SampledController):
             self._set_model(state, ref)
         v_c, chi_c = self._correction(state, ref, dt)
         rate = self._course_rate(state, ref)
-        x0, z = self._free_features(state, ref, (v_c - v_now, chi_c - chi_now),
+        v_from = measured_airspeed(state) if self.g.predict_from_airspeed else v_now
+        x0, z = self._free_features(state, ref, (v_c - v_from, chi_c - chi_now),
                                     (rate - ref.speed_mps * ref.curvature_1pm) * tp)
         q = self.opt.linear_term(z, self._feedback_constant(state, ref, x0))
         self._dev = self.opt.solve(q, v_c, rate * tp, self._dev)

@@ -82,6 +82,8 @@ def _sparse_with_index(entries: dict[tuple[int, int], float], shape: tuple[int, 
 class MpcController(SampledController):
     """Model-based MPC; gains in [mpc]."""
 
+    reads_airspeed = True  # the model's initial state and its disturbance estimate
+
     def __init__(self, gains: Gains) -> None:
         g = gains.mpc
         super().__init__(gains.limits, g.sample_period_s)
