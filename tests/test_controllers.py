@@ -283,3 +283,11 @@ def test_mfpc_free_response_features_give_the_stage_errors() -> None:
     k = np.linspace(-0.2, 0.3, 2 * opt.N)
     np.testing.assert_allclose(opt.linear_term(z, k),
                                opt.linear_term_of_errors(c + opt.Lm @ k), rtol=1e-12)
+
+
+def test_mfpc_model_matrices_are_the_kronecker_products() -> None:
+    """set_model builds L (x) Phi by broadcasting (np.kron is slow at these sizes)."""
+    opt = _optimiser()
+    phi = ((0.9, 0.02), (-0.03, 24.0))
+    opt.set_model(phi)
+    np.testing.assert_array_equal(opt.Lm, np.kron(opt.L, np.array(phi)))

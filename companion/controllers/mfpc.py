@@ -73,6 +73,13 @@ from mavlink_bridge.vocabulary import VehicleState
 Mat2 = tuple[tuple[float, float], tuple[float, float]]
 
 
+def _kron2(a: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """np.kron(a, m) for a 2x2 m by one broadcast product: np.kron's generic path costs
+    ~28 us on these sizes, a quarter of a re-estimation step."""
+    n = a.shape[0]
+    return (a[:, None, :, None] * m[None, :, None, :]).reshape(2 * n, 2 * n)
+
+
 class RollingOptimiser:
     """The QP of eqs (15)-(16) for the 2-input, 2-output CFDL prediction model.
 
@@ -126,8 +133,8 @@ class RollingOptimiser:
         the next solve. Done once per prediction step, not every sample."""
         self.M = M
         Mm = np.array(M)
-        self.Lm = np.kron(self.L, Mm)
-        G = np.kron(self.T, Mm)
+        self.Lm = _kron2(self.L, Mm)
+        G = _kron2(self.T, Mm)
         if Kx is None:
             self.A_cl = np.eye(self.n)
         else:
