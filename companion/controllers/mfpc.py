@@ -28,10 +28,12 @@ which the loop reaches about 0.7 s later. Counting the airspeed input from u(k-1
 the optimiser that the increment still to come has already arrived: it keeps asking,
 and any along-track weight large enough to remove the start's speed deficit quickly
 makes the loop oscillate. With `predict_from_airspeed` the airspeed column counts from
-the measured airspeed instead, Phi (u - [V_m(k), chi(k-1)]): a measurement (VFR_HUD's
-over MAVLink, held between its 10 Hz samples), no model. The course column stays
-paired with the last command: the course the L1 law integrates is already anchored
-to the measured track, and pairing it with the measured course flew worse.
+the measured airspeed instead, Phi (u - [V_m(k), chi(k-1)]): a measurement, no model
+(over MAVLink VFR_HUD's, which the companion then asks for at the control rate). The
+course column stays paired with the last command: on a steady turn the course lags a
+ramping command by a constant (rate x lag) that never arrives, so pairing it with the
+measured course would predict a turn that does not happen (it flew worse: circle
+after 20 s 0.0123 m against 0.0077 m); telling the two apart needs the lag, a model.
 
 Rolling optimisation (eq 15) over V = [v_0 .. v_{N-1}]:
 
