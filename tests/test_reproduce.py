@@ -40,7 +40,11 @@ def test_trajectory_file_is_named_by_its_stem(tmp_path) -> None:
     r = _reproduce("--trajectory", str(f), "--controllers", "mfpc-l1", "--duration", "20",
                    "--json", str(out))
     assert r.returncode == 0, r.stderr
-    assert list(json.loads(out.read_text())["scenarios"]) == ["square"]
+    rows = json.loads(out.read_text())["scenarios"]
+    assert list(rows) == ["square"]
+    # the loop's first point is a corner: the path is anchored at the vehicle, as over
+    # MAVLink, so the reference starts where it is (not 150 m ahead, past the arc)
+    assert rows["square"]["mfpc-l1"]["max_err_m"] < 5.0, rows
 
 
 @pytest.mark.parametrize(("args", "needle"), [

@@ -7,7 +7,8 @@
 Each run flies one controller in-process against the emulator (0.01 s step, 160 s,
 Table II start) through the same flight loop the MAVLink companion uses. Scenarios:
 circle (eq 26, no wind), s-curve (two opposite 450 m arcs, no wind), crosswind (the
-circle in eq 27's wind). A run with --trajectory is named by the file's stem.
+circle in eq 27's wind). A run with --trajectory is named by the file's stem; its path
+is anchored at the vehicle's start, as the companion anchors it over MAVLink.
 """
 
 from __future__ import annotations
@@ -23,9 +24,9 @@ from dataclasses import dataclass
 from companion.controllers.base import controller_names, make_controller
 from companion.controllers.gains import Gains, load_gains
 from companion.flight_loop import FlightLoop, FlightResult, TrackingSample, fly_in_process
-from companion.trajectories import Trajectory, load_trajectory
+from companion.trajectories import SegmentPath, Trajectory, load_trajectory
 from mavlink_bridge.errors import FwUavError
-from sim_vehicle.vehicle import SimVehicle
+from sim_vehicle.vehicle import TABLE_II, SimVehicle
 from sim_vehicle.wind import parse_wind
 
 PAPER_RMSE_M: dict[str, dict[str, float]] = {
@@ -63,7 +64,16 @@ class Run:
 
 def fly(controller: str, trajectory: Trajectory, wind: str, duration_s: float,
         gains: Gains | None = None, *, keep_samples: bool = False, seed: int = 0) -> Run:
-    """One in-process flight from Table II (the trajectory starts there at t = 0)."""
+    """One in-process flight from Table II (the trajectory starts there at t = 0).
+
+    The path is anchored as the companion anchors it over MAVLink: its start moved to
+    the vehicle and turned to the vehicle's course (north). The paper's paths already
+    start there; a looping waypoint file does not (its first point is a corner, cut by
+    an arc, so the path starts where the first leg leaves that arc).
+    """
+    if isinstance(trajectory, SegmentPath):
+        trajectory = trajectory.anchored(TABLE_II.north_m, TABLE_II.east_m,
+                                         TABLE_II.yaw_rad, 0.0)
     vehicle = SimVehicle(wind=parse_wind(wind), seed=seed)
     loop = FlightLoop(make_controller(controller, gains), trajectory,
                       keep_samples=keep_samples)
