@@ -173,3 +173,17 @@ def test_missing_file_and_dict_api() -> None:
     t = trajectory_from_dict({"kind": "s-curve", "sweep_deg": 90, "first_turn": "left"})
     assert t.length_m == pytest.approx(math.pi * 450.0)
     assert isinstance(t.reference(1.0), ReferencePoint)
+
+
+def test_the_example_box_file_loads_as_a_closed_loop() -> None:
+    import pathlib
+
+    from companion.trajectories import load_trajectory
+
+    path = pathlib.Path(__file__).parents[1] / "config" / "trajectories" / "box.toml"
+    t = load_trajectory(str(path))
+    # four legs shortened by two 150 m tangents each, four quarter arcs
+    assert t.length_m == pytest.approx(2 * (1200 + 900) - 8 * 150 + 2 * math.pi * 150)
+    start = t.reference(0.0)
+    lap = t.reference(t.duration_s)
+    assert math.hypot(lap.north_m - start.north_m, lap.east_m - start.east_m) < 1e-6
