@@ -291,3 +291,18 @@ def test_mfpc_model_matrices_are_the_kronecker_products() -> None:
     phi = ((0.9, 0.02), (-0.03, 24.0))
     opt.set_model(phi)
     np.testing.assert_array_equal(opt.Lm, np.kron(opt.L, np.array(phi)))
+
+
+def test_mfpc_l1_feedback_matrix_is_the_integrated_l1_rate() -> None:
+    """Step m's course holds sum_{j<=m} Tp (k1 e_j + k2 (e_j - e_{j-1}) / Tp), e = -x_cross."""
+    ctl = make_controller("mfpc-l1", reference_gains())
+    state, ref = _state(vn=27.0), circle().reference(0.0)
+    k1, k2 = ctl._gains(state, ref)
+    N, tp = ctl.g.horizon, ctl.g.prediction_step_s
+    want = np.zeros((2 * N, 2 * N))
+    for m in range(1, N):
+        for j in range(1, m + 1):
+            want[2 * m + 1, 2 * j - 1] -= tp * k1 + k2
+            if j >= 2:
+                want[2 * m + 1, 2 * j - 3] += k2
+    np.testing.assert_allclose(ctl._feedback_matrix(state, ref), want, rtol=1e-14)

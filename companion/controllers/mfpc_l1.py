@@ -30,6 +30,7 @@ class MfpcL1Controller(MfpcController):
         self._chi_c = 0.0
         self._k_pattern = np.zeros(2 * self.g.horizon)  # e_0 enters steps m >= 1
         self._k_pattern[3::2] = 1.0
+        self._kx_now, self._kx_prev = _l1_patterns(self.g.horizon)
 
     def _reset_correction(self, state: VehicleState, reference: ReferencePoint) -> None:
         self._chi_c = unwrap_near(reference.course_rad, self.command_course_rad)
@@ -49,15 +50,8 @@ class MfpcL1Controller(MfpcController):
         """The L1 course increments over the horizon, in the predicted cross errors x_c
         (vehicle right of the reference > 0, so e = -x_c): step j adds
         dchi_j = Tp (k1 e_j + k2 (e_j - e_{j-1}) / Tp), and step m holds sum_{j<=m}."""
-        N, tp = self.g.horizon, self.g.prediction_step_s
         k1, k2 = self._gains(state, ref)
-        Kx = np.zeros((2 * N, 2 * N))
-        for m in range(1, N):
-            for j in range(1, m + 1):
-                Kx[2 * m + 1, 2 * (j - 1) + 1] -= tp * k1 + k2
-                if j >= 2:
-                    Kx[2 * m + 1, 2 * (j - 2) + 1] += k2
-        return Kx
+        return -(self.g.prediction_step_s * k1 + k2) * self._kx_now + k2 * self._kx_prev
 
     def _feedback_constant(self, state: VehicleState, ref: ReferencePoint,
                            x0: tuple[float, float, float, float]) -> np.ndarray:
@@ -77,3 +71,15 @@ class MfpcL1Controller(MfpcController):
             self._chi_c = clamp(self._chi_c, track - g.course_lead_max_rad,
                                 track + g.course_lead_max_rad)
         return ref.speed_mps + g.kp_airspeed * e + g.kd_airspeed * e_dot, self._chi_c
+
+
+def _l1_patterns(N: int) -> tuple[np.ndarray, np.ndarray]:
+    """Where e_j and e_{j-1} enter step m's course in the feedback matrix (summed over
+    j = 1..m): Kx = -(Tp k1 + k2) now + k2 prev, built once instead of per model."""
+    now, prev = np.zeros((2 * N, 2 * N)), np.zeros((2 * N, 2 * N))
+    for m in range(1, N):
+        for j in range(1, m + 1):
+            now[2 * m + 1, 2 * (j - 1) + 1] += 1.0
+            if j >= 2:
+                prev[2 * m + 1, 2 * (j - 2) + 1] += 1.0
+    return now, prev
