@@ -152,6 +152,9 @@ class SessionOutcome:
     skipped_samples: int
     late_samples: int
     """Samples flown while a newer one was already waiting (catching up)."""
+    stale_airspeed_samples: int
+    """Samples whose airspeed was unknown because VFR_HUD had stopped (older than
+    telemetry.AIRSPEED_MAX_AGE_S); a law that reads it fell back to the ground speed."""
     rejected_setpoints: int
     reject_reasons: tuple[str, ...]
     anchor: VehicleState
@@ -401,7 +404,7 @@ class CompanionSession:
         handback = self._hand_back()
         return SessionOutcome(
             result_of(loop, wall_s, sim_s), reason, handback, tuple(tally.latencies_us),
-            tally.missed, tally.skipped, tally.late,
+            tally.missed, tally.skipped, tally.late, self.decoder.stale_airspeed,
             self._rejected_vehicle + self._rejected_local,
             tuple(self._reasons), anchor, self.target,
             {n: r.name for n, r in self.stream_results.items()})

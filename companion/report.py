@@ -14,8 +14,10 @@ Keys of the JSON (NaN is written as null):
 plus: rmse_settled_m, compute_us_median/p99, wall_s, end_reason, handback,
 skipped_samples (received but dropped: more than max_lag_s behind the newest; they are
 among the missed), late_samples (flown while a newer one was already waiting: the loop
-was catching up), reject_reasons, anchor (the vehicle state the trajectory started
-from), target (system, component), streams (the answer to each stream-rate request).
+was catching up), stale_airspeed_samples (samples whose airspeed was unknown: VFR_HUD
+older than 1 s; laws that read it flew on the ground speed), reject_reasons, anchor
+(the vehicle state the trajectory started from), target (system, component), streams
+(the answer to each stream-rate request).
 """
 
 from __future__ import annotations
@@ -66,6 +68,7 @@ class FlightReport:
     handback: str
     skipped_samples: int
     late_samples: int
+    stale_airspeed_samples: int
     reject_reasons: tuple[str, ...]
     anchor: dict[str, float]
     target: tuple[int, int]
@@ -105,6 +108,7 @@ def build_report(outcome: SessionOutcome, controller: str, trajectory: str,
         compute_us_p99=r.compute_us_p99, wall_s=r.wall_s, end_reason=outcome.end_reason,
         handback=outcome.handback, skipped_samples=outcome.skipped_samples,
         late_samples=outcome.late_samples,
+        stale_airspeed_samples=outcome.stale_airspeed_samples,
         reject_reasons=outcome.reject_reasons, anchor=anchor,
         target=(outcome.target.system_id, outcome.target.component_id),
         streams=dict(outcome.streams))

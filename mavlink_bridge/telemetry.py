@@ -4,6 +4,9 @@ Decoding (companion side): feed every received message to TelemetryDecoder.updat
 it returns a new VehicleState exactly when a new LOCAL_POSITION_NED arrives (the
 control tick), stamped with that message's time_boot_ms in seconds, and combined with
 the latest ATTITUDE, VFR_HUD (airspeed) and WIND_COV (wind; NaN until one arrives).
+An airspeed older than AIRSPEED_MAX_AGE_S of vehicle time is reported as NaN (counted in
+`stale_airspeed`): a law that reads it every sample then falls back to the ground speed
+instead of flying on a frozen value.
 Until the first ATTITUDE it returns None (a state without attitude is not flyable).
 HEARTBEAT gives VehicleStatus (PX4 mode name, armed, system status, heartbeat age).
 
@@ -27,6 +30,8 @@ from mavlink_bridge.messages import Message
 from mavlink_bridge.vocabulary import NAN, VehicleState
 
 EARTH_RADIUS_M = 6378137.0
+AIRSPEED_MAX_AGE_S = 1.0
+"""VFR_HUD carries no timestamp: its age is measured in position ticks' vehicle time."""
 _UINT16_MAX = 65535
 
 
@@ -173,6 +178,9 @@ class TelemetryDecoder:
         self.throttle = NAN
         """Last VFR_HUD throttle, 0..1."""
         self.ticks = self.duplicates = self.ignored = self.waiting_for_attitude = 0
+        self.stale_airspeed = 0
+        """Ticks whose state got NaN airspeed because the last VFR_HUD was too old."""
+        self._airspeed_at_s: float | None = None  # tick time current when VFR_HUD came
         self._attitude: Message | None = None
         self._wind = (NAN, NAN, NAN)
         self._heartbeat: Message | None = None
@@ -201,6 +209,8 @@ class TelemetryDecoder:
             self._attitude = msg
         elif kind == "VFR_HUD":
             self.airspeed_mps, self.throttle = float(msg.airspeed), msg.throttle / 100.0
+            self._airspeed_at_s = (None if self._last_lpn_ms is None
+                                   else self._last_lpn_ms / 1000.0)
         elif kind == "WIND_COV":
             self._wind = (float(msg.wind_x), float(msg.wind_y), float(msg.wind_z))
         elif kind == "GLOBAL_POSITION_INT":
@@ -219,13 +229,20 @@ class TelemetryDecoder:
             return None
         self._last_lpn_ms = lpn.time_boot_ms
         self.ticks += 1
+        now_s = lpn.time_boot_ms / 1000.0
+        airspeed = self.airspeed_mps
+        if self._airspeed_at_s is None and math.isfinite(airspeed):
+            self._airspeed_at_s = now_s  # came before the first tick: fresh now
+        if self._airspeed_at_s is not None and now_s - self._airspeed_at_s > AIRSPEED_MAX_AGE_S:
+            airspeed = NAN
+            self.stale_airspeed += 1
         self.state = VehicleState(
-            time_s=lpn.time_boot_ms / 1000.0,
+            time_s=now_s,
             north_m=lpn.x, east_m=lpn.y, down_m=lpn.z,
             vn_mps=lpn.vx, ve_mps=lpn.vy, vd_mps=lpn.vz,
             roll_rad=att.roll, pitch_rad=att.pitch, yaw_rad=att.yaw,
             p_radps=att.rollspeed, q_radps=att.pitchspeed, r_radps=att.yawspeed,
-            airspeed_mps=self.airspeed_mps,
+            airspeed_mps=airspeed,
             wind_n_mps=self._wind[0], wind_e_mps=self._wind[1], wind_d_mps=self._wind[2],
         )  # fmt: skip
         return self.state

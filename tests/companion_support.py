@@ -54,6 +54,8 @@ class Script:
     drop_samples: tuple[float, int] | None = None
     """(t, n): skip sending n position samples from t s after OFFBOARD on."""
     silent_after_offboard_s: float | None = None
+    airspeed_silent_after_offboard_s: float | None = None
+    """Stop sending VFR_HUD this long after OFFBOARD (position keeps coming)."""
     loiter_after_offboard_s: float | None = None
 
 
@@ -140,7 +142,9 @@ class ScriptedAutopilot:
                              0.05, math.atan2(self.ve, self.vn),
                              airspeed_mps=math.hypot(self.vn, self.ve))
         self.link.send(attitude_message(state))
-        self.link.send(vfr_hud_message(state, GeoOrigin(), 0.33))
+        t0, quiet = self.record.offboard_at_s, self.script.airspeed_silent_after_offboard_s
+        if quiet is None or t0 is None or self.t - t0 < quiet:
+            self.link.send(vfr_hud_message(state, GeoOrigin(), 0.33))
         self.link.send(local_position_message(state))
 
     def _handle(self, msg: object) -> None:

@@ -151,3 +151,20 @@ def test_request_streams_refuses_bad_input(pool):
     with pytest.raises(ConfigError, match="ATTITUDE"):
         telemetry.request_streams(link, {"ATTITUDE": -5})
     assert link.counters().sent == 0  # nothing sent when any entry is bad
+
+
+def test_an_airspeed_older_than_a_second_is_reported_as_unknown():
+    """VFR_HUD has no timestamp; a frozen value must not pass for a measurement."""
+    decoder = TelemetryDecoder()
+    decoder.update(telemetry.attitude_message(circle_state(0)))
+    decoder.update(telemetry.vfr_hud_message(circle_state(0), GeoOrigin(), 0.3))
+    airspeeds = {}
+    for k in range(0, 160, 10):  # ticks every 0.1 s, no VFR_HUD after the first
+        airspeeds[k] = decoder.update(telemetry.local_position_message(circle_state(k))
+                                      ).airspeed_mps
+    assert airspeeds[100] == pytest.approx(25.0)  # 1.0 s old: still valid
+    assert math.isnan(airspeeds[110]) and math.isnan(airspeeds[150])
+    assert decoder.stale_airspeed == 5
+    decoder.update(telemetry.vfr_hud_message(circle_state(150), GeoOrigin(), 0.3))
+    state = decoder.update(telemetry.local_position_message(circle_state(160)))
+    assert state.airspeed_mps == pytest.approx(26.5) and decoder.stale_airspeed == 5

@@ -75,6 +75,20 @@ def test_flight_retries_offboard_then_flies_and_hands_back(autopilot, tmp_path) 
     assert rep["rmse_m"] < 5.0 and rep["rejected_setpoints"] == 0
 
 
+@pytest.mark.parametrize("autopilot", [Script(airspeed_silent_after_offboard_s=4.0)],
+                         indirect=True)
+def test_lost_airspeed_is_counted_and_the_flight_goes_on(autopilot, tmp_path) -> None:
+    """VFR_HUD stops 4 s into a 10 s flight: after 1 s more its value no longer counts."""
+    _, port = autopilot
+    rc, rep, err = _fly(port, tmp_path, "--duration", "10")
+    assert rc == 0, err
+    assert rep["end_reason"] == "duration" and rep["missed_steps"] == 0
+    # ~5 s of 100 Hz samples without a valid airspeed (the double's flight starts on
+    # OFFBOARD, a little before the companion's anchor sample)
+    assert 450 <= rep["stale_airspeed_samples"] <= 560, rep["stale_airspeed_samples"]
+    assert rep["rmse_m"] < 5.0
+
+
 def test_a_law_that_does_not_read_airspeed_leaves_vfr_hud_at_its_rate(autopilot,
                                                                       tmp_path) -> None:
     ap, port = autopilot

@@ -23,7 +23,7 @@ def _outcome(latencies: tuple[float, ...]) -> SessionOutcome:
                           wall_s=8.0, sim_s=160.0, steps=16000, diverged=False)
     anchor = VehicleState(66.83, -149.4, 136.1, -120.0, 3.0, -24.8, 0.0, 0.42, 0.08, -1.5,
                           airspeed_mps=25.0)
-    return SessionOutcome(result, "duration", "ACCEPTED", latencies, 0, 0, 12, 3,
+    return SessionOutcome(result, "duration", "ACCEPTED", latencies, 0, 0, 12, 0, 3,
                           ("setpoint rejected: x",), anchor, Target(1, 1),
                           {"LOCAL_POSITION_NED": "ACCEPTED"})
 
