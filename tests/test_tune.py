@@ -69,3 +69,15 @@ def test_a_bad_wind_is_refused_with_its_reason() -> None:
     r = subprocess.run([sys.executable, "-m", "tools.tune", "--wind", "gale"],
                        capture_output=True, text=True, timeout=60, check=False)
     assert r.returncode == 2 and "wind" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_no_wind_search_to_another_file_is_titled_a_sensitivity(tmp_path) -> None:
+    from tools.tune import write_table
+
+    outcome = Outcome("pid", 1.0, 0.5, 3, {"pid.along_kp": 0.5}, 1.0)
+    protocol, other = tmp_path / "a.md", tmp_path / "b.md"
+    write_table(protocol, [outcome], "none", "python -m tools.tune --write")
+    write_table(other, [outcome], "none", "python -m tools.tune --out x.toml", "x.toml")
+    assert "frozen for every other scenario" in protocol.read_text()
+    assert "(a sensitivity study, not the protocol)" in other.read_text()
+    assert "its gains went to x.toml" in other.read_text()

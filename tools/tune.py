@@ -191,11 +191,16 @@ def search(controller: str, base: dict[str, Any], budget: int, seed: int,
                    time.perf_counter() - t0)
 
 
-def write_table(path: pathlib.Path, outcomes: list[Outcome], wind: str, command: str) -> None:
-    if wind == "none":
+def write_table(path: pathlib.Path, outcomes: list[Outcome], wind: str, command: str,
+                out: str | None = None) -> None:
+    if wind == "none" and out is None:
         title = "# Gain search (no-wind circle only)"
         scope = ("no-wind circle only); the gains are then frozen for every other "
                  "scenario.")
+    elif wind == "none":
+        title = "# Gain search on the no-wind circle (a sensitivity study, not the protocol)"
+        scope = (f"no-wind circle only); its gains went to {out}, not to "
+                 "config/gains.toml: they show what another budget or start reaches.")
     else:
         title = f"# Gain search in wind {wind} (a sensitivity study, not the protocol)"
         scope = (f"circle in wind {wind}); these gains are not the project's: they show "
@@ -252,7 +257,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{o.controller:<8} J {o.start_j:.4f} -> {o.best_j:.4f} in {o.evaluations} "
               f"flights ({o.wall_s:.0f} s)")
     command = " ".join(["python -m tools.tune", *(argv if argv is not None else sys.argv[1:])])
-    write_table(pathlib.Path(args.table), outcomes, args.wind, command)
+    write_table(pathlib.Path(args.table), outcomes, args.wind, command, args.out)
     if args.write or args.out:
         from tools.tune_write import write_gains
 
