@@ -4,17 +4,17 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 
 import pytest
+
+from tests.cli_support import run_module
 
 KEYS = {"rmse_m", "rmse_settled_m", "xtrack_rmse_m", "max_err_m", "compute_us_median",
         "compute_us_p99", "wall_s", "sim_s", "steps", "diverged"}
 
 
 def _reproduce(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "tools.reproduce", *args],
-                          capture_output=True, text=True, timeout=600, check=False)
+    return run_module("tools.reproduce", *args, timeout_s=600.0)
 
 
 def test_json_shape_and_table(tmp_path) -> None:

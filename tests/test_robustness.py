@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
+
+from tests.cli_support import run_module
 
 
 def _run(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "tools.robustness", *args],
-                          capture_output=True, text=True, timeout=300, check=False)
+    return run_module("tools.robustness", *args)
 
 
 def test_a_short_study_prints_and_writes_every_controller(tmp_path) -> None:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import subprocess
-import sys
 
 import pytest
 
@@ -13,11 +12,11 @@ from mavlink_bridge.vocabulary import GuidanceCommand
 from sim_vehicle.sensors import SensorSpec
 from sim_vehicle.vehicle import SimVehicle
 from sim_vehicle.wind import CrossWind, DrydenWind, SteadyWind, WindModel, parse_wind
+from tests.cli_support import run_module
 
 
 def _fw_sim(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "sim_vehicle.cli", *args],
-                          capture_output=True, text=True, timeout=120, check=False)
+    return run_module("sim_vehicle.cli", *args, timeout_s=120.0)
 
 
 def test_offline_circle_prints_rmse_and_max_error() -> None:
