@@ -93,7 +93,8 @@ def _scenarios(args: argparse.Namespace) -> list[Scenario]:
     return out
 
 
-def _controllers(text: str) -> list[str]:
+def parse_controllers(text: str) -> list[str]:
+    """A --controllers list, each a registry name; FwUavError naming the first unknown."""
     names = [c.strip() for c in text.split(",") if c.strip()]
     known = controller_names()
     for name in names:
@@ -140,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if not 0.0 < args.duration <= 3600.0:
             raise FwUavError(f"--duration: must be in (0, 3600] s, got {args.duration}")
-        controllers = _controllers(args.controllers)
+        controllers = parse_controllers(args.controllers)
         scenarios = _scenarios(args)
         for s in scenarios:
             parse_wind(s.wind)
