@@ -26,6 +26,7 @@ from typing import TypeVar
 
 from companion.attitude_loop import AttitudeLoop, load_attitude_gains
 from companion.controllers.base import controller_names, make_controller
+from companion.controllers.gains import load_gains
 from companion.mavlink_session import (
     SETPOINT_MODES,
     CompanionSession,
@@ -89,6 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tlog", metavar="FILE", help="record both directions as a .tlog")
     p.add_argument("--timeout", type=_positive, default=10.0, metavar="S",
                    help="wall seconds to wait for heartbeat, OFFBOARD, telemetry (default 10)")
+    p.add_argument("--gains", metavar="FILE",
+                   help="override keys of config/gains.toml (the trajectory controller's "
+                        "gains and the shared limits)")
     p.add_argument("--attitude-gains", metavar="FILE",
                    help="override keys of config/attitude_loop.toml (--setpoint attitude)")
     p.add_argument("--sysid", type=_system_id, default=1, metavar="N",
@@ -150,6 +154,10 @@ def _prepare(args: argparse.Namespace) -> tuple[CompanionSession, Link, ZenohTel
     if args.report is not None:
         check_writable(args.report, "--report")
     controller = _flagged("--controller", make_controller, args.controller)
+    if args.gains is not None:
+        gains = _flagged("--gains", lambda f: load_gains(f, controller=args.controller),
+                         args.gains)
+        controller = _flagged("--gains", lambda g: make_controller(args.controller, g), gains)
     path = _flagged("--trajectory", load_trajectory, args.trajectory)
     attitude = None
     if args.setpoint == "attitude":

@@ -71,9 +71,10 @@ AIRSPEED_STREAMS = ("VFR_HUD",)
 airspeed -> thrust loop itself: at the autopilot's default 10 Hz a 0.1 s-old airspeed
 destabilises that loop with the tuned gains (RMSE 65 m against 0.50 m in-process); at
 100 Hz they agree within 1 %. And with a controller that reads the airspeed every
-sample (`Controller.reads_airspeed`: MPC, MFPC's predictor): held at 10 Hz, MFPC-L1's
-crosswind RMSE is 5.04 m against 4.33 m in-process. Otherwise it stays at 10 Hz: every
-received message costs the link's I/O thread tens of microseconds."""
+sample (`Controller.reads_airspeed`: the shared limiter's lead bound, MPC, MFPC's
+predictor): held at 10 Hz, MFPC-L1's crosswind RMSE was 5.04 m against 4.33 m
+in-process. Otherwise (lead bound off, a law that does not read it) it stays at 10 Hz:
+every received message costs the link's I/O thread tens of microseconds."""
 GAP_FACTOR = 1.5
 """A sample later than this many expected periods after the previous one counts missed."""
 OTHER_MODE_BEATS = 2

@@ -91,8 +91,13 @@ def test_lost_airspeed_is_counted_and_the_flight_goes_on(autopilot, tmp_path) ->
 
 def test_a_law_that_does_not_read_airspeed_leaves_vfr_hud_at_its_rate(autopilot,
                                                                       tmp_path) -> None:
+    """PID reads the airspeed only for the shared limiter's lead bound: with that off
+    (a --gains file) nothing asks for VFR_HUD faster than the autopilot sends it."""
     ap, port = autopilot
-    rc, rep, err = _fly(port, tmp_path, "--duration", "3", "--controller", "pid")
+    gains = tmp_path / "no_lead.toml"
+    gains.write_text("[limits]\nairspeed_lead_max_mps = 0.0\n")
+    rc, rep, err = _fly(port, tmp_path, "--duration", "3", "--controller", "pid",
+                        "--gains", str(gains))
     assert rc == 0, err
     assert rep["streams"] == {"LOCAL_POSITION_NED": "ACCEPTED"}
     assert ap.record.interval_requests == {ids.MSG_ID_LOCAL_POSITION_NED: 1e6 / 100.0}
@@ -209,13 +214,17 @@ def test_bad_connection_string_exits_2_naming_it() -> None:
     (["--cpu", "4096"], "--cpu 4096"),
     (["--report", "/no/such/dir/r.json"], "--report"),
     (["--setpoint", "attitude", "--attitude-gains", "{bad}"], "course_kpp"),
+    (["--gains", "{bad}"], "--gains"),
+    (["--gains", "{lead}"], "limits.airspeed_lead_max_mps: must be >= 0"),
     (["--bogus"], "--bogus"),
 ])
 def test_bad_options_exit_2_with_one_line(tmp_path, capsys, args: list[str],
                                            needle: str) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text("course_kpp = 1.0\n")
-    args = [a.format(bad=bad) for a in args]
+    lead = tmp_path / "lead.toml"
+    lead.write_text("[limits]\nairspeed_lead_max_mps = -1.0\n")
+    args = [a.format(bad=bad, lead=lead) for a in args]
     with pytest.raises(SystemExit) as exc:
         raise SystemExit(cli.main(["--connect", "udpin:127.0.0.1:0", *args]))
     assert exc.value.code == cli.EXIT_USAGE

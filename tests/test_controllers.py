@@ -233,6 +233,39 @@ def test_sample_hold_dt_clamp_and_altitude_passthrough() -> None:
         g.limits.dt_max_s) + 0.05 + 1e-9
 
 
+def _lead_gains(lead: float):
+    g = reference_gains()
+    return dataclasses.replace(g, limits=dataclasses.replace(g.limits,
+                                                             airspeed_lead_max_mps=lead))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_airspeed_command_leads_the_measured_airspeed_by_at_most_the_bound(name) -> None:
+    """Far behind the reference every law asks for speed; the command may lead the
+    reported airspeed by limits.airspeed_lead_max_mps and no more, rising at the rate
+    limit once the airspeed follows. Without a reported airspeed, or with the bound
+    off, only the rate limit holds it."""
+    traj = circle()
+
+    def commands(lead: float, airspeed: float) -> list[float]:
+        ctl = make_controller(name, _lead_gains(lead))
+        s0 = _state()
+        ctl.reset(s0, traj.reference(0.0))
+        out = []
+        for k in range(300):  # 3 s, 60 m behind the reference, at 25 m/s
+            t = 0.01 * k
+            s = dataclasses.replace(_state(t, n=25.0 * t - 60.0), airspeed_mps=airspeed)
+            out.append(ctl.step(s, traj.reference(t)).airspeed_mps)
+        return out
+
+    lim = reference_gains().limits
+    bounded = commands(1.0, 25.0)
+    assert max(bounded) <= 26.0 + 1e-9 and bounded[-1] == pytest.approx(26.0), bounded[-1]
+    for free in (commands(0.0, 25.0), commands(1.0, math.nan)):
+        # rising at the rate limit past the bound: 25 + 2 m/s^2 x 3 s
+        assert free[-1] > 26.0 + lim.airspeed_rate_max_mps2, free[-1]
+
+
 @pytest.mark.parametrize("name", NAMES)
 def test_deterministic_and_bounded(name: str) -> None:
     """Same inputs, same commands; every command inside the shared limits."""

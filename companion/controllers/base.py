@@ -53,6 +53,19 @@ class SampledController(Controller):
 
     Subclasses implement `_reset` and `_update(state, reference, dt) -> (airspeed,
     course)`, with the course unwrapped (continuous); the limiter keeps it continuous.
+
+    The limiter bounds, in this order: the airspeed command's lead over the reported
+    airspeed (`limits.airspeed_lead_max_mps`, 0 = off), its rate, its range, and the
+    course rate. The lead bound is an anti-windup for an inner loop whose speed loop
+    saturates the throttle (the emulator's saturates the flapping once the command leads
+    by 1.0 m/s, 0.5 m/s the other way): in eq 27's crosswind a catch-up had left the
+    command 11 m/s below the measured airspeed once the vehicle had overtaken, and the
+    rate limit took 5.5 s to bring it back. With 1 m/s every law flies that wind better
+    (MFPC-L1 4.33 -> 2.99 m, MPC 8.01 -> 5.16 m) but worse in severe Dryden turbulence
+    (MFPC-L1 10.0 -> 26.6 m, PID 16.1 -> 28.7 m): gusts move the airspeed by metres per
+    second and the bound drags the command along, which the rate limit then holds. So it
+    is off in config/gains.toml (README, *Crosswind*). Only a reported airspeed counts
+    (the ground speed differs from it by the wind); without one the lead is not bounded.
     """
 
     def __init__(self, limits: LimitGains, sample_period_s: float) -> None:
@@ -64,7 +77,12 @@ class SampledController(Controller):
         self._t_last: float | None = None
         self._airspeed = 0.0
         self._course = 0.0
+        self._measured_airspeed = math.nan
         self.updates = 0
+
+    @property
+    def reads_airspeed(self) -> bool:
+        return self.limits.airspeed_lead_max_mps > 0.0  # the lead bound reads it
 
     def reset(self, state: VehicleState, reference: ReferencePoint) -> None:
         self._t_last = None
@@ -85,6 +103,7 @@ class SampledController(Controller):
                                        reference.altitude_m)
             dt = min(max(elapsed, 1e-6), self.limits.dt_max_s)
         self._t_last = t
+        self._measured_airspeed = state.airspeed_mps
         airspeed, course = self._update(state, reference, dt)
         self._airspeed, self._course = self._limit(airspeed, course, dt)
         self.updates += 1
@@ -92,6 +111,9 @@ class SampledController(Controller):
 
     def _limit(self, airspeed: float, course: float, dt: float) -> tuple[float, float]:
         lim = self.limits
+        lead, va = lim.airspeed_lead_max_mps, self._measured_airspeed
+        if lead > 0.0 and va > 0.0 and math.isfinite(va):
+            airspeed = _clamp(airspeed, va - lead, va + lead)
         dv = lim.airspeed_rate_max_mps2 * dt
         airspeed = _clamp(airspeed, self._airspeed - dv, self._airspeed + dv)
         airspeed = _clamp(airspeed, lim.airspeed_min_mps, lim.airspeed_max_mps)

@@ -38,6 +38,7 @@ class LimitGains:
     airspeed_rate_max_mps2: float
     course_rate_max_radps: float
     dt_max_s: float
+    airspeed_lead_max_mps: float  # |command - measured airspeed| bound; 0 = off
 
     def __post_init__(self) -> None:
         _check(0.0 < self.airspeed_min_mps < self.airspeed_max_mps, "limits.airspeed_min_mps",
@@ -45,6 +46,8 @@ class LimitGains:
         _check(self.airspeed_rate_max_mps2 > 0.0, "limits.airspeed_rate_max_mps2", "must be > 0")
         _check(self.course_rate_max_radps > 0.0, "limits.course_rate_max_radps", "must be > 0")
         _check(self.dt_max_s > 0.0, "limits.dt_max_s", "must be > 0")
+        _check(self.airspeed_lead_max_mps >= 0.0, "limits.airspeed_lead_max_mps",
+               "must be >= 0 (0 = off)")
 
 
 @dataclass(frozen=True, slots=True)

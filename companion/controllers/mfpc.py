@@ -202,7 +202,7 @@ class MfpcController(SampledController):
 
     @property
     def reads_airspeed(self) -> bool:
-        return self.g.predict_from_airspeed
+        return self.g.predict_from_airspeed or super().reads_airspeed
 
     def _reset(self, state: VehicleState, reference: ReferencePoint) -> None:
         self.data.reset(state, self.command_airspeed_mps, self.command_course_rad)
