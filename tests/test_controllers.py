@@ -313,9 +313,36 @@ def test_mfpc_free_response_features_give_the_stage_errors() -> None:
     for i in range(1, opt.N + 1):
         assert np.isclose(c[2 * i - 2], z[0] + i * z[2] + 0.5 * i * i * z[4])
         assert np.isclose(c[2 * i - 1], z[1] + i * z[3] + 0.5 * i * i * z[5])
-    k = np.linspace(-0.2, 0.3, 2 * opt.N)
-    np.testing.assert_allclose(opt.linear_term(z, k),
-                               opt.linear_term_of_errors(c + opt.Lm @ k), rtol=1e-12)
+    np.testing.assert_allclose(opt.linear_term(z), opt.linear_term_of_errors(c),
+                               rtol=1e-12)
+    # the correction's constant k = k_basis w enters through its weights w
+    opt.k_basis = np.linspace(-0.2, 0.3, 4 * opt.N).reshape(2 * opt.N, 2)
+    opt.set_model(opt.M)
+    w = (1.7, -0.4)
+    np.testing.assert_allclose(opt.linear_term(z, w),
+                               opt.linear_term_of_errors(c + opt.Lm @ (opt.k_basis @ w)),
+                               rtol=1e-12)
+
+
+def test_mfpc_pd_prediction_law_is_eq_18_over_the_horizon() -> None:
+    """du_c over step m >= 1: -(Kp + Kd/Tp) x_m + (Kd/Tp) x_{m-1} + Kp x_0 + Kd x0',
+    plus Kd x_0 / Tp at m = 1 (x = predicted errors, x0 = today's errors and rates)."""
+    ctl = make_controller("mfpc-pd", reference_gains())
+    kp, kd = np.array(ctl.pd.kp), np.array(ctl.pd.kd)
+    N, tp = ctl.g.horizon, ctl.g.prediction_step_s
+    rng = np.random.default_rng(7)
+    x, x0 = rng.normal(size=2 * N), rng.normal(size=4)
+    kx = ctl._feedback_matrix(_state(), circle().reference(0.0))
+    got = (kx @ x + ctl.opt.k_basis @ x0).reshape(N, 2)
+    xs = x.reshape(N, 2)
+    assert np.allclose(got[0], 0.0)
+    for m in range(1, N):
+        want = -(kp + kd / tp) @ xs[m - 1] + kp @ x0[:2] + kd @ x0[2:]
+        if m >= 2:
+            want += kd / tp @ xs[m - 2]
+        else:
+            want += kd @ x0[:2] / tp
+        np.testing.assert_allclose(got[m], want, rtol=1e-12)
 
 
 def test_mfpc_model_matrices_are_the_kronecker_products() -> None:

@@ -124,6 +124,10 @@ class RollingOptimiser:
         odd = 1.0 - even
         self.free_basis = np.column_stack([even, odd, i * even, i * odd,
                                             0.5 * i * i * even, 0.5 * i * i * odd])
+        # the correction's constant is k = k_basis w: a fixed basis (set by the law)
+        # times a few numbers taken each sample (MFPC_L1: k2 times today's cross error;
+        # MFPC-PD: today's errors and rates); None: the law has none
+        self.k_basis: np.ndarray | None = None
         self.set_model(((self.tp, 0.0), (0.0, 25.0 * self.tp)))
         self.q = np.zeros(n)
         self.qp = FastQp(sp.csc_matrix((self.P_values, (self._rows, self._cols)),
@@ -146,15 +150,17 @@ class RollingOptimiser:
         H = 2.0 * G_cl.T @ WG + self._const
         self.P_values = H[self._rows, self._cols]
         self._qc = 2.0 * WG.T @ self.A_cl  # q = _qc @ (c + Lm k)
-        self._q_free = self._qc @ self.free_basis  # q = _q_free z + _q_k k
-        self._q_k = self._qc @ self.Lm
+        self._q_free = self._qc @ self.free_basis  # q = _q_free z + _q_k w
+        self._q_k = None if self.k_basis is None else self._qc @ (self.Lm @ self.k_basis)
         self._p_dirty = True
 
-    def linear_term(self, z: tuple[float, ...], k: np.ndarray | None) -> np.ndarray:
-        """q for the free-response features z (see free_basis) and the correction's
-        constant k: one small product per sample instead of building the stage errors."""
+    def linear_term(self, z: tuple[float, ...], w: tuple[float, ...] | None = None
+                    ) -> np.ndarray:
+        """q for the free-response features z (see free_basis) and the weights w of the
+        correction's constant k = k_basis w: two small products per sample instead of
+        building the stage errors (the basis's products are taken once per model)."""
         q = self._q_free @ np.array(z)
-        return q if k is None else q + self._q_k @ k
+        return q if w is None or self._q_k is None else q + self._q_k @ np.array(w)
 
     def linear_term_of_errors(self, c: np.ndarray) -> np.ndarray:
         """q for stage errors c given outright (v = 0, correction frozen, plus Lm k)."""
@@ -221,7 +227,7 @@ class MfpcController(SampledController):
         v_from = measured_airspeed(state) if self.g.predict_from_airspeed else v_now
         x0, z = self._free_features(state, ref, (v_c - v_from, chi_c - chi_now),
                                     (rate - ref.speed_mps * ref.curvature_1pm) * tp)
-        q = self.opt.linear_term(z, self._feedback_constant(state, ref, x0))
+        q = self.opt.linear_term(z, self._feedback_weights(state, ref, x0))
         self._dev = self.opt.solve(q, v_c, rate * tp, self._dev)
         return v_c + self._dev[0], chi_c + self._dev[1]
 
@@ -268,9 +274,10 @@ class MfpcController(SampledController):
         """Kx of the correction's law du_c = Kx x + k over the horizon (None: open loop)."""
         return None
 
-    def _feedback_constant(self, state: VehicleState, ref: ReferencePoint,
-                           x0: tuple[float, float, float, float]) -> np.ndarray | None:
-        """k of that law, from today's error and rate x0 = (along, cross, rates)."""
+    def _feedback_weights(self, state: VehicleState, ref: ReferencePoint,
+                          x0: tuple[float, float, float, float]) -> tuple[float, ...] | None:
+        """w of that law's constant k = opt.k_basis w, from today's error and rate
+        x0 = (along, cross, rates); None when the law has none."""
         return None
 
     @abstractmethod

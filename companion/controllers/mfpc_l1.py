@@ -28,8 +28,8 @@ class MfpcL1Controller(MfpcController):
         super().__init__(gains)
         self.l1 = gains.mfpc_l1
         self._chi_c = 0.0
-        self._k_pattern = np.zeros(2 * self.g.horizon)  # e_0 enters steps m >= 1
-        self._k_pattern[3::2] = 1.0
+        self.opt.k_basis = np.zeros((2 * self.g.horizon, 1))
+        self.opt.k_basis[3::2, 0] = 1.0  # today's e_0 enters the course of steps m >= 1
         self._kx_now, self._kx_prev = _l1_patterns(self.g.horizon)
 
     def _reset_correction(self, state: VehicleState, reference: ReferencePoint) -> None:
@@ -53,11 +53,10 @@ class MfpcL1Controller(MfpcController):
         k1, k2 = self._gains(state, ref)
         return -(self.g.prediction_step_s * k1 + k2) * self._kx_now + k2 * self._kx_prev
 
-    def _feedback_constant(self, state: VehicleState, ref: ReferencePoint,
-                           x0: tuple[float, float, float, float]) -> np.ndarray:
-        """The j = 1 term's e_0: today's cross error."""
-        _, k2 = self._gains(state, ref)
-        return self._k_pattern * (k2 * x0[1])
+    def _feedback_weights(self, state: VehicleState, ref: ReferencePoint,
+                          x0: tuple[float, float, float, float]) -> tuple[float]:
+        """The j = 1 term's e_0: k2 times today's cross error."""
+        return (self._gains(state, ref)[1] * x0[1],)
 
     def _correction(self, state: VehicleState, ref: ReferencePoint,
                     dt: float) -> tuple[float, float]:

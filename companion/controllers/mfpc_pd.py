@@ -27,6 +27,9 @@ class MfpcPdController(MfpcController):
         super().__init__(gains)
         self.pd = gains.mfpc_pd
         self._e_prev: tuple[float, float] | None = None
+        self._kx, self.opt.k_basis = _pd_prediction_law(self.pd.kp, self.pd.kd,
+                                                         self.g.horizon,
+                                                         self.g.prediction_step_s)
 
     def _reset_correction(self, state: VehicleState, reference: ReferencePoint) -> None:
         self._e_prev = None
@@ -35,27 +38,13 @@ class MfpcPdController(MfpcController):
         return ref.speed_mps * ref.curvature_1pm
 
     def _feedback_matrix(self, state: VehicleState, ref: ReferencePoint) -> np.ndarray:
-        """Eq (18) over the horizon, in the predicted errors x = -e: the input over
-        step m >= 1 moves by -(Kp + Kd/Tp) x_m + (Kd/Tp) x_{m-1} + (Kp x_0 + Kd x0')."""
-        N, tp = self.g.horizon, self.g.prediction_step_s
-        kp, kd = np.array(self.pd.kp), np.array(self.pd.kd)
-        Kx = np.zeros((2 * N, 2 * N))
-        for m in range(1, N):
-            Kx[2 * m:2 * m + 2, 2 * (m - 1):2 * m] = -(kp + kd / tp)
-            if m >= 2:
-                Kx[2 * m:2 * m + 2, 2 * (m - 2):2 * m - 2] = kd / tp
-        return Kx
+        """Eq (18) over the horizon (fixed gains: built once, `_pd_prediction_law`)."""
+        return self._kx
 
-    def _feedback_constant(self, state: VehicleState, ref: ReferencePoint,
-                           x0: tuple[float, float, float, float]) -> np.ndarray:
-        N, tp = self.g.horizon, self.g.prediction_step_s
-        kp, kd = np.array(self.pd.kp), np.array(self.pd.kd)
-        e0, r0 = np.array(x0[:2]), np.array(x0[2:])
-        base = kp @ e0 + kd @ r0
-        k = np.zeros(2 * N)
-        for m in range(1, N):
-            k[2 * m:2 * m + 2] = base + (kd @ e0 / tp if m == 1 else 0.0)
-        return k
+    def _feedback_weights(self, state: VehicleState, ref: ReferencePoint,
+                          x0: tuple[float, float, float, float]) -> tuple[float, ...]:
+        """Today's path-frame errors and rates: the constant is k_basis x0."""
+        return x0
 
     def _correction(self, state: VehicleState, ref: ReferencePoint,
                     dt: float) -> tuple[float, float]:
@@ -68,3 +57,20 @@ class MfpcPdController(MfpcController):
         chi_ref = unwrap_near(ref.course_rad, self.command_course_rad)
         return (ref.speed_mps + pva * e_a + pvc * e_c + dva * r_a + dvc * r_c,
                 chi_ref + pca * e_a + pcc * e_c + dca * r_a + dcc * r_c)
+
+
+def _pd_prediction_law(kp: tuple[tuple[float, float], ...], kd: tuple[tuple[float, float], ...],
+                       N: int, tp: float) -> tuple[np.ndarray, np.ndarray]:
+    """Eq (18) over the horizon, du_c = Kx x + B x0, in the predicted errors x = -e: the
+    input over step m >= 1 moves by -(Kp + Kd/Tp) x_m + (Kd/Tp) x_{m-1} + (Kp x_0 +
+    Kd x0'), and step 1 also by Kd x_0 / Tp (x0 = today's errors and rates)."""
+    kp_, kd_ = np.array(kp), np.array(kd)
+    Kx = np.zeros((2 * N, 2 * N))
+    B = np.zeros((2 * N, 4))
+    for m in range(1, N):
+        Kx[2 * m:2 * m + 2, 2 * (m - 1):2 * m] = -(kp_ + kd_ / tp)
+        if m >= 2:
+            Kx[2 * m:2 * m + 2, 2 * (m - 2):2 * m - 2] = kd_ / tp
+        B[2 * m:2 * m + 2, 0:2] = kp_ + (kd_ / tp if m == 1 else 0.0)
+        B[2 * m:2 * m + 2, 2:4] = kd_
+    return Kx, B
