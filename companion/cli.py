@@ -25,8 +25,9 @@ from contextlib import contextmanager
 from typing import TypeVar
 
 from companion.attitude_loop import AttitudeLoop, load_attitude_gains
-from companion.controllers.base import controller_names, make_controller
+from companion.controllers.base import Controller, controller_names, make_controller
 from companion.controllers.gains import load_gains
+from companion.identify import StepTest, identification_path
 from companion.mavlink_session import (
     SETPOINT_MODES,
     CompanionSession,
@@ -36,7 +37,7 @@ from companion.mavlink_session import (
     SessionConfig,
 )
 from companion.report import build_report, check_writable, write_report
-from companion.trajectories import load_trajectory
+from companion.trajectories import SegmentPath, load_trajectory
 from companion.zenoh_out import ZenohTelemetry
 from mavlink_bridge import ids
 from mavlink_bridge.errors import ConfigError, FwUavError, LinkError
@@ -47,6 +48,8 @@ DEFAULT_CONNECT = f"udpin:0.0.0.0:{ids.OFFBOARD_UDP_PORT}"
 EXIT_OK, EXIT_USAGE, EXIT_NO_HEARTBEAT, EXIT_NO_OFFBOARD, EXIT_CUT_SHORT = 0, 2, 3, 4, 5
 EXIT_INTERRUPTED = 130
 PROG = "fw-companion"
+DEFAULT_CONTROLLER = "mfpc-l1"
+DEFAULT_TRAJECTORY = "circle"
 T = TypeVar("T")
 R = TypeVar("R")
 
@@ -77,15 +80,19 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog=PROG, description=__doc__.splitlines()[0])
     p.add_argument("--connect", default=DEFAULT_CONNECT, metavar="URL",
                    help=f"autopilot connection string (default {DEFAULT_CONNECT})")
-    p.add_argument("--controller", default="mfpc-l1", metavar="NAME",
+    p.add_argument("--controller", default=DEFAULT_CONTROLLER, metavar="NAME",
                    help="trajectory controller (default mfpc-l1; see --list-controllers)")
-    p.add_argument("--trajectory", default="circle", metavar="NAME|FILE",
+    p.add_argument("--trajectory", default=DEFAULT_TRAJECTORY, metavar="NAME|FILE",
                    help="circle, s-curve or a trajectory TOML file (default circle)")
     p.add_argument("--setpoint", default="velocity", choices=SETPOINT_MODES,
                    help="velocity: SET_POSITION_TARGET_LOCAL_NED; attitude: the companion "
                         "closes course/altitude/airspeed and sends SET_ATTITUDE_TARGET")
-    p.add_argument("--duration", type=_positive, default=160.0, metavar="S",
+    p.add_argument("--duration", type=_positive, metavar="S",
                    help="flight length in vehicle seconds (default 160)")
+    p.add_argument("--identify", action="store_true",
+                   help="fly a step test instead of a trajectory (40 s: airspeed, then "
+                        "course steps from where the vehicle is) and print the inner "
+                        "loop's lags as the MPC's [mpc] gains")
     p.add_argument("--report", metavar="FILE", help="write the flight report (JSON) here")
     p.add_argument("--tlog", metavar="FILE", help="record both directions as a .tlog")
     p.add_argument("--timeout", type=_positive, default=10.0, metavar="S",
@@ -146,6 +153,30 @@ def _other_cores(cpu: int | None) -> set[int] | None:
     return (set(os.sched_getaffinity(0)) - {cpu}) or None
 
 
+def _flight_plan(args: argparse.Namespace) -> tuple[Controller, SegmentPath, SessionConfig]:
+    """The controller, the path and the session settings the options ask for."""
+    config = {"setpoint": args.setpoint, "timeout_s": args.timeout,
+              "status_line": sys.stderr.isatty()}
+    if args.identify:
+        for flag, given in (("--duration", args.duration is not None),
+                            ("--gains", args.gains is not None),
+                            ("--controller", args.controller != DEFAULT_CONTROLLER),
+                            ("--trajectory", args.trajectory != DEFAULT_TRAJECTORY)):
+            if given:
+                raise ConfigError(f"--identify flies its own step test: drop {flag}")
+        test = StepTest()
+        return test, identification_path(), SessionConfig(
+            duration_s=test.plan.duration_s, diverged_m=math.inf, **config)
+    controller = _flagged("--controller", make_controller, args.controller)
+    if args.gains is not None:
+        gains = _flagged("--gains", lambda f: load_gains(f, controller=args.controller),
+                         args.gains)
+        controller = _flagged("--gains", lambda g: make_controller(args.controller, g), gains)
+    path = _flagged("--trajectory", load_trajectory, args.trajectory)
+    duration = 160.0 if args.duration is None else args.duration
+    return controller, path, SessionConfig(duration_s=duration, **config)
+
+
 def _prepare(args: argparse.Namespace) -> tuple[CompanionSession, Link, ZenohTelemetry | None]:
     """Everything that can be refused at start, before anything is opened or flown."""
     others = _other_cores(args.cpu)
@@ -153,18 +184,11 @@ def _prepare(args: argparse.Namespace) -> tuple[CompanionSession, Link, ZenohTel
     zenoh_settings = None if args.no_zenoh else settings_from_args(args)
     if args.report is not None:
         check_writable(args.report, "--report")
-    controller = _flagged("--controller", make_controller, args.controller)
-    if args.gains is not None:
-        gains = _flagged("--gains", lambda f: load_gains(f, controller=args.controller),
-                         args.gains)
-        controller = _flagged("--gains", lambda g: make_controller(args.controller, g), gains)
-    path = _flagged("--trajectory", load_trajectory, args.trajectory)
+    controller, path, config = _flight_plan(args)
     attitude = None
     if args.setpoint == "attitude":
         attitude = AttitudeLoop(_flagged("--attitude-gains", load_attitude_gains,
                                          args.attitude_gains))
-    config = SessionConfig(setpoint=args.setpoint, duration_s=args.duration,
-                           timeout_s=args.timeout, status_line=sys.stderr.isatty())
     try:
         link = Link.open(args.connect, source_system=args.sysid,
                          source_component=ids.MAV_COMP_ID_ONBOARD_COMPUTER,
@@ -177,8 +201,9 @@ def _prepare(args: argparse.Namespace) -> tuple[CompanionSession, Link, ZenohTel
     telemetry = None
     if zenoh_settings is not None:
         try:
-            telemetry = ZenohTelemetry(zenoh_settings, args.sysid, args.controller,
-                                       args.trajectory, relay_cpus=others)
+            telemetry = ZenohTelemetry(zenoh_settings, args.sysid, controller.name,
+                                       "step-test" if args.identify else args.trajectory,
+                                       relay_cpus=others)
         except FwUavError as exc:
             link.close()
             raise LinkError(f"zenoh: {exc} (another endpoint with --zenoh-listen, a router "
@@ -213,10 +238,26 @@ def main(argv: list[str] | None = None) -> int:
         link.close()
         if telemetry is not None:
             telemetry.close()
-    report = build_report(outcome, args.controller, args.trajectory, args.setpoint)
+    identified, why = None, ""
+    if isinstance(session.controller, StepTest):
+        try:
+            identified = session.controller.result()
+        except ConfigError as exc:
+            why = str(exc)
+    report = build_report(outcome, session.controller.name,
+                          "step-test" if args.identify else args.trajectory, args.setpoint,
+                          identified)
     if args.report is not None:
         write_report(report, args.report)
     print(report.summary())
+    if identified is not None:
+        print(f"identified inner loop (first-order fits, {identified.samples[0]} and "
+              f"{identified.samples[1]} samples): airspeed tau {identified.tau_airspeed_s:.3f} s,"
+              f" course tau {identified.tau_course_s:.3f} s; as gains for --gains:\n"
+              + identified.as_gains_toml(), end="")
+    elif why:
+        sys.stderr.write(f"{PROG}: error: {why}\n")
+        return EXIT_CUT_SHORT
     refused = {n: r for n, r in outcome.streams.items() if r != "ACCEPTED"}
     if refused:
         sys.stderr.write(f"{PROG}: warning: stream rates not accepted: {refused}\n")

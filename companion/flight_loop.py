@@ -105,8 +105,9 @@ class FlightLoop:
 
     def __init__(self, controller: Controller, trajectory: Trajectory, *,
                  settle_s: float = 20.0, keep_samples: bool = False,
-                 xtrack: bool = True) -> None:
+                 xtrack: bool = True, diverged_m: float = DIVERGED_M) -> None:
         self.controller = controller
+        self.diverged_m = diverged_m
         self.trajectory = trajectory
         self.stats = TrackingStats(settle_s=settle_s)
         self.samples: list[TrackingSample] | None = [] if keep_samples else None
@@ -154,7 +155,7 @@ class FlightLoop:
         self.stats.add(sample)
         if self.samples is not None:
             self.samples.append(sample)
-        if not math.isfinite(err) or err > DIVERGED_M:
+        if not math.isfinite(err) or err > self.diverged_m:
             self.diverged = True
 
 

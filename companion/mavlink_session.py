@@ -48,7 +48,13 @@ from typing import TextIO
 
 from companion.attitude_loop import AttitudeLoop
 from companion.controllers.base import Controller, measured_airspeed
-from companion.flight_loop import FlightLoop, FlightResult, TrackingSample, result_of
+from companion.flight_loop import (
+    DIVERGED_M,
+    FlightLoop,
+    FlightResult,
+    TrackingSample,
+    result_of,
+)
 from companion.trajectories import SegmentPath
 from mavlink_bridge.commands import CommandResult, set_mode
 from mavlink_bridge.errors import ConfigError, FwUavError
@@ -123,6 +129,9 @@ class SessionConfig:
     handback_mode: str = "AUTO_LOITER"
     status_line: bool = False
     """Refresh a one-line status on stderr (the CLI sets it when stderr is a terminal)."""
+    diverged_m: float = DIVERGED_M
+    """Position error that ends the flight as diverged (inf: never, for a flight that
+    does not follow its path, e.g. the step test of --identify)."""
 
     def __post_init__(self) -> None:
         if self.setpoint not in SETPOINT_MODES:
@@ -386,7 +395,7 @@ class CompanionSession:
         cfg = self.config
         path = self.path.anchored(anchor.north_m, anchor.east_m, anchor.course_rad,
                                   anchor.time_s)
-        loop = self.loop = FlightLoop(self.controller, path)
+        loop = self.loop = FlightLoop(self.controller, path, diverged_m=cfg.diverged_m)
         if self.attitude_loop is not None:
             self.attitude_loop.reset()
         self._offboard_seen = False

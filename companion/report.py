@@ -17,7 +17,8 @@ among the missed), late_samples (flown while a newer one was already waiting: th
 was catching up), stale_airspeed_samples (samples whose airspeed was unknown: VFR_HUD
 older than 1 s; laws that read it flew on the ground speed), reject_reasons, anchor
 (the vehicle state the trajectory started from), target (system, component), streams
-(the answer to each stream-rate request).
+(the answer to each stream-rate request), identified (--identify: the fitted lags
+tau_airspeed_s and tau_course_s, else null).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from companion.identify import IdentifiedLags
 from companion.mavlink_session import SessionOutcome
 from mavlink_bridge.errors import ConfigError
 
@@ -73,25 +75,32 @@ class FlightReport:
     anchor: dict[str, float]
     target: tuple[int, int]
     streams: dict[str, str]
+    identified: dict[str, float] | None = None
+    """--identify: the fitted lags (tau_airspeed_s, tau_course_s)."""
 
     def as_dict(self) -> dict[str, Any]:
         return _json_ready(asdict(self))
 
     def summary(self) -> str:
-        """The lines printed when the flight ends."""
-        return (
-            f"{self.controller} on {self.trajectory} ({self.setpoint} setpoints): "
-            f"{self.sim_s:.1f} s of vehicle time in {self.wall_s:.1f} s, ended: "
-            f"{self.end_reason}, hand-back {self.handback}\n"
+        """The lines printed when the flight ends (a step test has no tracking score)."""
+        what = (f"{self.controller} on {self.trajectory}" if self.trajectory != "step-test"
+                else "step test")
+        scores = (
             f"  position RMSE {self.rmse_m:.3f} m (after 20 s {self.rmse_settled_m:.3f} m), "
             f"cross-track RMSE {self.xtrack_rmse_m:.3f} m, max error {self.max_err_m:.3f} m\n"
+        ) if self.trajectory != "step-test" else ""
+        return (
+            f"{what} ({self.setpoint} setpoints): "
+            f"{self.sim_s:.1f} s of vehicle time in {self.wall_s:.1f} s, ended: "
+            f"{self.end_reason}, hand-back {self.handback}\n"
+            f"{scores}"
             f"  latency median {self.latency_us_median:.0f} us, p99 "
             f"{self.latency_us_p99:.0f} us; steps {self.steps} ({self.late_samples} late), "
             f"missed {self.missed_steps}, rejected setpoints {self.rejected_setpoints}")
 
 
 def build_report(outcome: SessionOutcome, controller: str, trajectory: str,
-                 setpoint: str) -> FlightReport:
+                 setpoint: str, identified: IdentifiedLags | None = None) -> FlightReport:
     r = outcome.result
     lat_median, lat_p99 = median_p99(outcome.latencies_us)
     a = outcome.anchor
@@ -111,7 +120,10 @@ def build_report(outcome: SessionOutcome, controller: str, trajectory: str,
         stale_airspeed_samples=outcome.stale_airspeed_samples,
         reject_reasons=outcome.reject_reasons, anchor=anchor,
         target=(outcome.target.system_id, outcome.target.component_id),
-        streams=dict(outcome.streams))
+        streams=dict(outcome.streams),
+        identified=None if identified is None else {
+            "tau_airspeed_s": identified.tau_airspeed_s,
+            "tau_course_s": identified.tau_course_s})
 
 
 def _json_ready(value: Any) -> Any:

@@ -216,6 +216,8 @@ def test_bad_connection_string_exits_2_naming_it() -> None:
     (["--setpoint", "attitude", "--attitude-gains", "{bad}"], "course_kpp"),
     (["--gains", "{bad}"], "--gains"),
     (["--gains", "{lead}"], "limits.airspeed_lead_max_mps: must be >= 0"),
+    (["--identify", "--duration", "5"], "--identify flies its own step test: drop --duration"),
+    (["--identify", "--controller", "pid"], "drop --controller"),
     (["--bogus"], "--bogus"),
 ])
 def test_bad_options_exit_2_with_one_line(tmp_path, capsys, args: list[str],

@@ -326,11 +326,17 @@ def identify_time_constants(
 
 def fit_first_order_tau(ys: list[float], dt_s: float, lo: float = 0.02,
                         hi: float = 30.0) -> float:
-    """tau minimising sum (y_k - (1 - exp(-t_k / tau)))^2, t_k = (k + 1) dt (golden search
-    on log tau)."""
+    """tau minimising sum (y_k - (1 - exp(-t_k / tau)))^2, t_k = (k + 1) dt."""
+    return fit_first_order_tau_at([(k + 1) * dt_s for k in range(len(ys))], ys, lo, hi)
+
+
+def fit_first_order_tau_at(ts: list[float], ys: list[float], lo: float = 0.02,
+                           hi: float = 30.0) -> float:
+    """tau minimising sum (y_k - (1 - exp(-t_k / tau)))^2 over samples at times t_k
+    (s from the step; golden-section search on log tau in [lo, hi])."""
     def cost(log_tau: float) -> float:
-        tau = math.exp(log_tau)
-        return sum((y - 1.0 + math.exp(-(k + 1) * dt_s / tau)) ** 2 for k, y in enumerate(ys))
+        rate = math.exp(-log_tau)
+        return sum((y - 1.0 + math.exp(-t * rate)) ** 2 for t, y in zip(ts, ys))
 
     a, b = math.log(lo), math.log(hi)
     r = (math.sqrt(5.0) - 1.0) / 2.0
