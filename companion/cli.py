@@ -5,7 +5,8 @@
 Waits for the autopilot's heartbeat, asks for 100 Hz telemetry, streams setpoints,
 switches to OFFBOARD, flies the trajectory anchored where the vehicle is when control
 starts, hands back to AUTO_LOITER at the end (duration of vehicle time, Ctrl-C,
-SIGTERM) and writes its report.
+SIGTERM) and writes its report. With --identify it flies a 40 s step test instead and
+prints the inner loop's lags as the MPC's gains (companion/identify.py).
 
 Exit status: 0 flown and handed back; 2 bad option, connection string or config file;
 3 no autopilot heartbeat within --timeout; 4 OFFBOARD not accepted within --timeout;
