@@ -125,7 +125,7 @@ class RollingOptimiser:
         self.free_basis = np.column_stack([even, odd, i * even, i * odd,
                                             0.5 * i * i * even, 0.5 * i * i * odd])
         # the correction's constant is k = k_basis w: a fixed basis (set by the law)
-        # times a few numbers taken each sample (MFPC_L1: k2 times today's cross error;
+        # times a few numbers taken each sample (MFPC-L1: k2 times today's cross error;
         # MFPC-PD: today's errors and rates); None: the law has none
         self.k_basis: np.ndarray | None = None
         self.set_model(((self.tp, 0.0), (0.0, 25.0 * self.tp)))
