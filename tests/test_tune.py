@@ -9,7 +9,8 @@ import sys
 import pytest
 
 from companion.controllers import gains as gains_mod
-from companion.controllers.gains import DEFAULT_GAINS_PATH, load_gains
+from companion.controllers.gains import DEFAULT_GAINS_PATH, load_gains, tomllib
+from tools import tune
 from tools.tune import Knob, Outcome
 from tools.tune_write import write_gains
 
@@ -81,3 +82,23 @@ def test_a_no_wind_search_to_another_file_is_titled_a_sensitivity(tmp_path) -> N
     assert "frozen for every other scenario" in protocol.read_text()
     assert "(a sensitivity study, not the protocol)" in other.read_text()
     assert "its gains went to x.toml" in other.read_text()
+
+
+def test_the_sweep_looks_at_each_knobs_whole_range(monkeypatch) -> None:
+    """A synthetic objective (the flights replaced by a known function of the gains):
+    its optimum is far along one knob from the start, past a ridge that the local ES,
+    with the same budget, does not cross; the sweep's points land beyond it."""
+    knob = tune.SPACES["pid"][0]  # pid.along_kp, 0.01 .. 3 (log)
+
+    def objective(controller, data, wind="none"):
+        u = knob.to_unit(data["pid"]["along_kp"])
+        return 1.0 + (0.3 if 0.3 < u < 0.6 else 0.0) - (0.5 if u > 0.75 else 0.0)
+
+    monkeypatch.setattr(tune, "evaluate", objective)
+    base = tune.resolve_shared(tomllib.loads(tune.DEFAULT_GAINS_PATH.read_text()), "pid")
+    base["pid"]["along_kp"] = knob.from_unit(0.2)
+    local = tune.search("pid", base, budget=20, seed=1)
+    swept = tune.search("pid", base, budget=20, seed=1, sweep=3)
+    assert local.best_j == 1.0 and local.evaluations == 20
+    assert swept.best_j == 0.5 and swept.evaluations == 20
+    assert knob.to_unit(swept.best["pid.along_kp"]) > 0.75

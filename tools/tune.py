@@ -1,7 +1,8 @@
 """The one gain search every controller gets: same budget, same method, same objective.
 
     python -m tools.tune [--controllers ...] [--budget N] [--jobs J] [--seed S]
-                         [--table docs/tuning.md] [--write | --out FILE] [--wind SPEC]
+                         [--sweep K] [--table docs/tuning.md] [--write | --out FILE]
+                         [--wind SPEC]
 
 Scenario: the no-wind circle only; the other scenarios fly the gains frozen here.
 `--wind crosswind --out FILE --table T` runs the same search in eq 27's wind and writes
@@ -11,9 +12,10 @@ Objective: J = RMSE over the run + RMSE after 20 s from the Table II start (both
 of the paper's table) + RMSE after 20 s from a start 10 m outside the circle (so that a
 gain set that only works from a perfect start is not picked); a diverged flight scores
 infinity. Method, per controller: start
-from the checked-in gains, then a (1+1) evolution strategy in the normalised (log or
-linear) space of that controller's own parameters, step size adapted by the 1/5 rule,
-seeded, `budget` flights in all. Every controller's space lists the knobs its law
+from the checked-in gains, optionally sweep each knob over its whole range (`--sweep K`:
+K points, one knob at a time, keeping the best), then a (1+1) evolution strategy in the
+normalised (log or linear) space of that controller's own parameters, step size adapted
+by the 1/5 rule, seeded, `budget` flights in all. Every controller's space lists the knobs its law
 exposes, its own section and the shared sections it reads (the pseudo-Jacobian
 estimator for MFAC and MFPC, the rolling optimisation for MFPC-PD/-L1), within ranges
 wide enough to contain its best; values of shared sections are written per
@@ -159,8 +161,12 @@ class Outcome:
 
 
 def search(controller: str, base: dict[str, Any], budget: int, seed: int,
-           wind: str = "none") -> Outcome:
-    """(1+1)-ES with the 1/5 success rule in the unit cube of the controller's knobs."""
+           wind: str = "none", sweep: int = 0) -> Outcome:
+    """(1+1)-ES with the 1/5 success rule in the unit cube of the controller's knobs,
+    after an optional coordinate sweep: `sweep` points spread over each knob's whole
+    range ((i + 1/2) / sweep in the unit cube), one knob at a time, the others held at
+    the best so far, keeping the best. The ES is local; the sweep looks at every
+    knob's whole range first. Both count in the budget."""
     t0 = time.perf_counter()
     knobs = SPACES[controller]
     rng = random.Random(f"{seed}:{controller}")
@@ -173,7 +179,18 @@ def search(controller: str, base: dict[str, Any], budget: int, seed: int,
         return evaluate(controller, data, wind)
 
     start = best = score(x)
-    sigma, evals, successes, window = 0.15, 1, 0, 0
+    evals = 1
+    for i in range(len(knobs)):
+        for m in range(sweep):
+            if evals >= budget:
+                break
+            y = list(x)
+            y[i] = (m + 0.5) / sweep
+            j = score(y)
+            evals += 1
+            if j < best:
+                x, best = y, j
+    sigma, successes, window = 0.15, 0, 0
     while evals < budget:
         y = [min(1.0, max(0.0, xi + sigma * rng.gauss(0.0, 1.0))) for xi in x]
         j = score(y)
@@ -229,6 +246,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--budget", type=int, default=60, help="flights per controller")
     p.add_argument("--jobs", type=int, default=2, help="controllers searched in parallel")
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--sweep", type=int, default=0, metavar="K",
+                   help="first try K values over each knob's whole range (0: none)")
     p.add_argument("--table", default="docs/tuning.md")
     p.add_argument("--wind", default="none",
                    help="wind of the search (sensitivity studies; the protocol is none)")
@@ -239,8 +258,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     names = [c for c in args.controllers.split(",") if c]
     unknown = [c for c in names if c not in SPACES]
-    if unknown or args.budget < 1:
-        print(f"tools.tune: error: unknown controller(s) {unknown} or budget < 1",
+    if unknown or args.budget < 1 or args.sweep < 0:
+        print(f"tools.tune: error: unknown controller(s) {unknown}, budget < 1 or sweep < 0",
               file=sys.stderr)
         return 2
     try:
@@ -251,7 +270,7 @@ def main(argv: list[str] | None = None) -> int:
     base = tomllib.loads(DEFAULT_GAINS_PATH.read_text(encoding="utf-8"))
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         futures = [pool.submit(search, n, resolve_shared(base, n), args.budget, args.seed,
-                               args.wind) for n in names]
+                               args.wind, args.sweep) for n in names]
         outcomes = [f.result() for f in futures]
     for o in outcomes:
         print(f"{o.controller:<8} J {o.start_j:.4f} -> {o.best_j:.4f} in {o.evaluations} "
