@@ -60,9 +60,9 @@ class SampledController(Controller):
     saturates the throttle (the emulator's saturates the flapping once the command leads
     by 1.0 m/s, 0.5 m/s the other way): in eq 27's crosswind a catch-up had left the
     command 11 m/s below the measured airspeed once the vehicle had overtaken, and the
-    rate limit took 5.5 s to bring it back. With 1 m/s every law flies that wind better
-    (MFPC-L1 4.33 -> 2.99 m, MPC 8.01 -> 5.16 m) but worse in severe Dryden turbulence
-    (MFPC-L1 10.0 -> 26.6 m, PID 16.1 -> 28.7 m): gusts move the airspeed by metres per
+    rate limit took 5.5 s to bring it back. With 1 m/s the laws fly that wind better
+    (MFPC-L1 4.88 -> 3.60 m, MPC 14.3 -> 4.51 m) but worse in severe Dryden turbulence
+    (MFPC-L1 11.0 -> 27.9 m, PID 11.6 -> 27.7 m): gusts move the airspeed by metres per
     second and the bound drags the command along, which the rate limit then holds. So it
     is off in config/gains.toml (README, *Crosswind*). Only a reported airspeed counts
     (the ground speed differs from it by the wind); without one the lead is not bounded.
