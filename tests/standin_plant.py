@@ -30,6 +30,7 @@ class StandinPlant:
               course_rad: float = 0.0, altitude_m: float = 120.0) -> VehicleState:
         self.t, self.n, self.e, self.alt = 0.0, north_m, east_m, altitude_m
         self.v, self.chi = airspeed_mps, course_rad
+        self.chi_rate = 0.0  # reported as the yaw rate, as an autopilot's ATTITUDE would
         return self.state()
 
     def _wind(self) -> tuple[float, float]:
@@ -39,7 +40,8 @@ class StandinPlant:
         wn, we = self._wind()
         vn, ve = self.v * math.cos(self.chi) + wn, self.v * math.sin(self.chi) + we
         return VehicleState(self.t, self.n, self.e, -self.alt, vn, ve, 0.0, 0.0, 0.0,
-                            self.chi, airspeed_mps=self.v, wind_n_mps=wn, wind_e_mps=we,
+                            self.chi, r_radps=self.chi_rate, airspeed_mps=self.v,
+                            wind_n_mps=wn, wind_e_mps=we,
                             wind_d_mps=0.0)
 
     def step(self, cmd: GuidanceCommand) -> VehicleState:
@@ -53,6 +55,7 @@ class StandinPlant:
         rate = wrap_pi(cmd.course_rad - ground_course) / self.tau_chi
         rate = max(-rate_max, min(rate_max, rate))
         self.chi = wrap_pi(self.chi + rate * dt)
+        self.chi_rate = rate
         self.v += (cmd.airspeed_mps - self.v) * (1.0 - math.exp(-dt / self.tau_v))
         self.alt = cmd.altitude_m
         self.t = round(self.t + dt, 9)

@@ -167,6 +167,30 @@ def test_mfpc_qp_bounds_hold_when_active() -> None:
     assert np.abs(unconstrained[0]) > np.abs(x[0]) + 0.1  # the bound changed the answer
 
 
+def test_mpc_disturbance_estimate_reads_the_loop_not_the_wind() -> None:
+    """A step of wind moves the airspeed (+3 m/s) and turns the ground course (+0.05 rad
+    of crab) while the ground speed and the heading stay: no input bias. A loop that
+    holds 1 m/s below its command does leave one: b -> -1 m/s."""
+    ctl = make_controller("mpc", reference_gains())
+    ref = circle().reference(0.0)
+    ctl.reset(_state(vn=28.0), ref)
+    for k in range(400):
+        t = 0.01 * k
+        gust, crab = (3.0, 0.05) if t >= 1.0 else (0.0, 0.0)
+        s = dataclasses.replace(_state(t, vn=28.0 * math.cos(crab), ve=28.0 * math.sin(crab)),
+                                airspeed_mps=28.0 + gust)
+        ctl._observe_bias(s, s.airspeed_mps, 0.01)
+        ctl._airspeed = s.airspeed_mps  # then commands what it flies: only the wind moves
+        ctl._course = s.course_rad
+    assert abs(ctl._bias[0]) < 1e-9 and abs(ctl._bias[1]) < 1e-9, ctl._bias
+    ctl.reset(_state(vn=29.0), ref)
+    ctl._airspeed, ctl._course = 30.0, 0.0
+    for k in range(2000):  # 20 s: ten time constants of the estimate's 2 s filter
+        s = _state(0.01 * k, vn=29.0)
+        ctl._observe_bias(s, s.airspeed_mps, 0.01)
+    assert ctl._bias[0] == pytest.approx(-1.0, abs=1e-3) and abs(ctl._bias[1]) < 1e-9
+
+
 def test_mpc_qp_matches_equality_constrained_closed_form() -> None:
     """With no inequality active the OSQP answer solves the KKT system of the QP."""
     ctl = make_controller("mpc", reference_gains())
