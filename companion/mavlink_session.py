@@ -69,9 +69,10 @@ TICK_MESSAGE = "LOCAL_POSITION_NED"
 """The message that makes a new VehicleState (telemetry.TelemetryDecoder) and a step."""
 STREAMED_MESSAGES = (TICK_MESSAGE,)
 """Asked for at the control rate: position ticks the loop. ATTITUDE stays at the
-autopilot's rate (50 Hz): no controller reads the attitude (course comes from the
-velocity), and every message the companion does not need costs it ~40 us of parsing,
-a tenth of a sample's budget at speed-up 20."""
+autopilot's rate (50 Hz): the course comes from the velocity, and the one reader of
+the attitude, the MPC's disturbance estimate (heading rate), filters over seconds; every
+message the companion does not need costs it ~40 us of parsing, a tenth of a sample's
+budget at speed-up 20."""
 AIRSPEED_STREAMS = ("VFR_HUD",)
 """Also at the control rate with --setpoint attitude, where the companion closes the
 airspeed -> thrust loop itself: at the autopilot's default 10 Hz a 0.1 s-old airspeed
