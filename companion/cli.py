@@ -178,6 +178,11 @@ def _flight_plan(args: argparse.Namespace) -> tuple[Controller, SegmentPath, Ses
     return controller, path, SessionConfig(duration_s=duration, **config)
 
 
+def _trajectory_label(args: argparse.Namespace) -> str:
+    """What the report and the Zenoh status name as the flown path."""
+    return StepTest.name if args.identify else args.trajectory
+
+
 def _prepare(args: argparse.Namespace) -> tuple[CompanionSession, Link, ZenohTelemetry | None]:
     """Everything that can be refused at start, before anything is opened or flown."""
     others = _other_cores(args.cpu)
@@ -203,7 +208,7 @@ def _prepare(args: argparse.Namespace) -> tuple[CompanionSession, Link, ZenohTel
     if zenoh_settings is not None:
         try:
             telemetry = ZenohTelemetry(zenoh_settings, args.sysid, controller.name,
-                                       "step-test" if args.identify else args.trajectory,
+                                       _trajectory_label(args),
                                        relay_cpus=others)
         except FwUavError as exc:
             link.close()
@@ -246,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
         except ConfigError as exc:
             why = str(exc)
     report = build_report(outcome, session.controller.name,
-                          "step-test" if args.identify else args.trajectory, args.setpoint,
+                          _trajectory_label(args), args.setpoint,
                           identified)
     if args.report is not None:
         write_report(report, args.report)

@@ -30,7 +30,7 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from companion.identify import IdentifiedLags
+from companion.identify import IdentifiedLags, StepTest
 from companion.mavlink_session import SessionOutcome
 from mavlink_bridge.errors import ConfigError
 
@@ -83,12 +83,12 @@ class FlightReport:
 
     def summary(self) -> str:
         """The lines printed when the flight ends (a step test has no tracking score)."""
-        what = (f"{self.controller} on {self.trajectory}" if self.trajectory != "step-test"
-                else "step test")
+        scored = self.trajectory != StepTest.name
+        what = f"{self.controller} on {self.trajectory}" if scored else "step test"
         scores = (
             f"  position RMSE {self.rmse_m:.3f} m (after 20 s {self.rmse_settled_m:.3f} m), "
             f"cross-track RMSE {self.xtrack_rmse_m:.3f} m, max error {self.max_err_m:.3f} m\n"
-        ) if self.trajectory != "step-test" else ""
+        ) if scored else ""
         return (
             f"{what} ({self.setpoint} setpoints): "
             f"{self.sim_s:.1f} s of vehicle time in {self.wall_s:.1f} s, ended: "

@@ -93,6 +93,12 @@ def _scenarios(args: argparse.Namespace) -> list[Scenario]:
     return out
 
 
+def check_duration(duration_s: float) -> None:
+    """A --duration in (0, 3600] s; FwUavError saying so otherwise."""
+    if not 0.0 < duration_s <= 3600.0:
+        raise FwUavError(f"--duration: must be in (0, 3600] s, got {duration_s}")
+
+
 def parse_controllers(text: str) -> list[str]:
     """A --controllers list, each a registry name; FwUavError naming the first unknown."""
     names = [c.strip() for c in text.split(",") if c.strip()]
@@ -139,8 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        if not 0.0 < args.duration <= 3600.0:
-            raise FwUavError(f"--duration: must be in (0, 3600] s, got {args.duration}")
+        check_duration(args.duration)
         controllers = parse_controllers(args.controllers)
         scenarios = _scenarios(args)
         for s in scenarios:

@@ -23,7 +23,7 @@ from companion.controllers.gains import load_gains
 from companion.trajectories import load_trajectory
 from mavlink_bridge.errors import FwUavError
 from sim_vehicle.wind import DRYDEN_SIGMAS
-from tools.reproduce import DEFAULT_CONTROLLERS, fly, parse_controllers
+from tools.reproduce import DEFAULT_CONTROLLERS, check_duration, fly, parse_controllers
 
 
 def study(controllers: list[str], intensity: str, seeds: int, duration_s: float,
@@ -57,8 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if not 1 <= args.seeds <= 100:
             raise FwUavError(f"--seeds: must be in [1, 100], got {args.seeds}")
-        if not 0.0 < args.duration <= 3600.0:
-            raise FwUavError(f"--duration: must be in (0, 3600] s, got {args.duration}")
+        check_duration(args.duration)
         controllers = parse_controllers(args.controllers)
         for name in controllers:
             load_gains(args.gains, controller=name)
