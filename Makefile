@@ -3,7 +3,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup test e2e demo lint bench reproduce clean
+.PHONY: setup test e2e demo lint bench reproduce check-readme clean
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -32,6 +32,10 @@ bench: $(STAMP)
 
 reproduce: $(STAMP)
 	$(VENV)/bin/fw-reproduce --scenario all
+
+# Fly the paper's scenarios again and check every figure of README.md's tables (~30 s).
+check-readme: $(STAMP)
+	$(VENV)/bin/fw-reproduce --scenario all --check-readme README.md
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -57,3 +57,46 @@ def test_bad_input_exits_2(args: list[str], needle: str) -> None:
     r = _reproduce(*args)
     assert r.returncode == 2
     assert needle in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_markdown_tables_are_read_back_and_checked(tmp_path) -> None:
+    """The README's tables: written by --markdown, read back by the check, and a changed
+    published figure is named with both values."""
+    out, md = tmp_path / "r.json", tmp_path / "tables.md"
+    r = _reproduce("--scenario", "circle", "--controllers", "pid,mfpc-l1", "--duration", "20",
+                   "--json", str(out), "--markdown", str(md), "--check-readme", str(md))
+    assert r.returncode == 2 and "cannot read" in r.stderr  # checked before flying
+    r = _reproduce("--scenario", "circle", "--controllers", "pid,mfpc-l1", "--duration", "20",
+                   "--json", str(out), "--markdown", str(md))
+    assert r.returncode == 0, r.stderr
+    row = json.loads(out.read_text())["scenarios"]["circle"]["mfpc-l1"]
+    text = md.read_text()
+    assert f"| mfpc-l1 | 0.0855 | {row['rmse_m']:.4f} | {row['rmse_m'] / 0.0855:.2f} |" in text
+    readme = tmp_path / "README.md"
+    readme.write_text("# results\n\n" + text.replace("**circle**", "**circle** (eq 26)"))
+    r = _reproduce("--scenario", "circle", "--controllers", "pid,mfpc-l1", "--duration", "20",
+                   "--check-readme", str(readme))
+    assert r.returncode == 0, r.stderr
+    assert "every published figure" in r.stdout
+    wrong = f"{row['max_err_m'] + 0.5:.2f}"
+    readme.write_text(text.replace(f" {row['max_err_m']:.2f} |", f" {wrong} |"))
+    r = _reproduce("--scenario", "circle", "--controllers", "pid,mfpc-l1", "--duration", "20",
+                   "--check-readme", str(readme))
+    assert r.returncode == 1
+    assert (f"circle / mfpc-l1 / max m: published {wrong}, flown {row['max_err_m']:.2f}"
+            in r.stderr), r.stderr
+
+
+def test_check_names_missing_tables_and_rows() -> None:
+    from tools.published import check_published, markdown_tables
+
+    rows = {"pid": {"rmse_m": 1.0, "rmse_settled_m": 0.5, "xtrack_rmse_m": 0.2,
+                    "max_err_m": 3.0, "compute_us_median": 5.0, "compute_us_p99": 9.0,
+                    "diverged": False}}
+    text = markdown_tables({"circle": rows}, {"circle": {"pid": 2.0}})
+    assert "| pid | 2.0000 | 1.0000 | 0.50 | 0.5000 | 0.2000 | 3.00 | 5 / 9 |" in text
+    assert check_published(text, {"circle": rows}, {"circle": {"pid": 2.0}}) == []
+    more = {"circle": {**rows, "mpc": rows["pid"]}, "s-curve": rows}
+    assert check_published(text, more, {}) == [
+        "circle / pid / ours/paper: published 0.50, flown -",
+        "circle / mpc: no published row", "s-curve: no published table"]

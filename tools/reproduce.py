@@ -3,12 +3,16 @@
     fw-reproduce [--scenario circle|s-curve|crosswind|all]
                  [--controllers pid,mfac,mfpc-pd,mfpc-l1,mpc] [--trajectory FILE.toml]
                  [--wind SPEC] [--duration S] [--gains FILE] [--json FILE] [--plot DIR]
+                 [--markdown FILE] [--check-readme README.md]
 
 Each run flies one controller in-process against the emulator (0.01 s step, 160 s,
 Table II start) through the same flight loop the MAVLink companion uses. Scenarios:
 circle (eq 26, no wind), s-curve (two opposite 450 m arcs, no wind), crosswind (the
 circle in eq 27's wind). A run with --trajectory is named by the file's stem; its path
 is anchored at the vehicle's start, as the companion anchors it over MAVLink.
+--markdown writes the tables in the README's form; --check-readme compares the flown
+figures with that README's tables and exits 1 listing each one that differs
+(tools/published.py).
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from companion.trajectories import SegmentPath, Trajectory, load_trajectory
 from mavlink_bridge.errors import FwUavError
 from sim_vehicle.vehicle import TABLE_II, SimVehicle
 from sim_vehicle.wind import parse_wind
+from tools.published import check_published, markdown_tables
 
 PAPER_RMSE_M: dict[str, dict[str, float]] = {
     "circle": {"pid": 13.0635, "mfac": 2.2665, "mfpc-pd": 0.5843, "mfpc-l1": 0.0855},
@@ -137,6 +142,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gains", metavar="FILE", help="gains TOML on top of config/gains.toml")
     p.add_argument("--json", metavar="FILE", help="write the results as JSON")
     p.add_argument("--plot", metavar="DIR", help="write PNG plots (needs matplotlib)")
+    p.add_argument("--markdown", metavar="FILE", help="write the tables in the README's form")
+    p.add_argument("--check-readme", metavar="README.md",
+                   help="exit 1 unless the flown figures are that file's tables")
     p.add_argument("--seed", type=int, default=0)
     return p
 
@@ -154,6 +162,7 @@ def main(argv: list[str] | None = None) -> int:
             load_gains(args.gains, controller=name)
         if args.plot:
             from tools import plots
+        readme = None if args.check_readme is None else _read(args.check_readme)
     except (FwUavError, ImportError) as exc:
         sys.stderr.write(f"fw-reproduce: error: {exc}\n")
         return 2
@@ -180,7 +189,23 @@ def main(argv: list[str] | None = None) -> int:
                                 load_trajectory(scenario.trajectory))
     if args.json:
         pathlib.Path(args.json).write_text(json.dumps({"scenarios": results}, indent=2) + "\n")
+    if args.markdown:
+        pathlib.Path(args.markdown).write_text(markdown_tables(results, PAPER_RMSE_M))
+    if readme is not None:
+        problems = check_published(readme, results, PAPER_RMSE_M)
+        for line in problems:
+            sys.stderr.write(f"fw-reproduce: {args.check_readme}: {line}\n")
+        if problems:
+            return 1
+        print(f"\n{args.check_readme}: every published figure of these runs agrees")
     return 0
+
+
+def _read(path: str) -> str:
+    try:
+        return pathlib.Path(path).read_text()
+    except OSError as exc:
+        raise FwUavError(f"--check-readme: cannot read {path}: {exc.strerror}") from None
 
 
 def _row(result: FlightResult) -> dict[str, object]:

@@ -1,0 +1,108 @@
+"""The README's result tables, written from and checked against fw-reproduce's figures.
+
+A number we publish must come from a command anyone can rerun: `fw-reproduce
+--markdown FILE` writes each scenario's table in the README's form (the paper's RMSE,
+ours, their ratio, ours after 20 s, cross-track, max error, compute per step), and
+`fw-reproduce --check-readme README.md` flies the scenarios again and lists every
+published figure that the run does not give. Compute times depend on the host, so the
+check compares only the flown figures, which are deterministic (the emulator and the
+controllers are seeded and replay bit for bit).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+Row = Mapping[str, object]
+
+HEADER = ("| controller | paper RMSE m | ours RMSE m | ours/paper | ours after 20 s m "
+          "| cross-track m | max m | step us (median / p99) |")
+# the columns the check compares: (README column, JSON key or "ratio", format)
+CHECKED = (("ours RMSE m", "rmse_m", "{:.4f}"), ("ours/paper", "ratio", "{:.2f}"),
+           ("ours after 20 s m", "rmse_settled_m", "{:.4f}"),
+           ("cross-track m", "xtrack_rmse_m", "{:.4f}"), ("max m", "max_err_m", "{:.2f}"))
+
+
+def _cells(row: Row, paper_m: float | None) -> dict[str, str]:
+    """A result row's table cells, keyed by column title."""
+    def fmt(key: str, spec: str) -> str:
+        v = row.get(key)
+        return "-" if not isinstance(v, (int, float)) or not math.isfinite(v) else spec.format(v)
+
+    rmse = row.get("rmse_m")
+    ratio = ("-" if paper_m is None or not isinstance(rmse, (int, float))
+             or not math.isfinite(rmse) else f"{rmse / paper_m:.2f}")
+    cells = {"paper RMSE m": "-" if paper_m is None else f"{paper_m:.4f}", "ours/paper": ratio}
+    for column, key, spec in CHECKED:
+        if key != "ratio":
+            cells[column] = fmt(key, spec)
+    if row.get("diverged"):
+        cells["ours RMSE m"] += " (diverged)"
+    cells["step us (median / p99)"] = (f"{fmt('compute_us_median', '{:.0f}')} / "
+                                       f"{fmt('compute_us_p99', '{:.0f}')}")
+    return cells
+
+
+def markdown_tables(results: Mapping[str, Mapping[str, Row]],
+                    paper: Mapping[str, Mapping[str, float]]) -> str:
+    """Each scenario's table, headed **name**, in the README's form."""
+    columns = [c.strip() for c in HEADER.strip("|").split("|")]
+    out = []
+    for scenario, rows in results.items():
+        out += [f"**{scenario}**", "", HEADER, "|" + "---|" * len(columns)]
+        for controller, row in rows.items():
+            cells = _cells(row, paper.get(scenario, {}).get(controller))
+            out.append("| " + " | ".join([controller] + [cells[c] for c in columns[1:]]) + " |")
+        out.append("")
+    return "\n".join(out)
+
+
+def published_tables(text: str) -> dict[str, dict[str, dict[str, str]]]:
+    """The tables of a README in that form: {scenario: {controller: {column: cell}}}.
+
+    A table belongs to the scenario named by the last line that starts with **name**
+    (the README adds a description after the name) before its header.
+    """
+    tables: dict[str, dict[str, dict[str, str]]] = {}
+    scenario: str | None = None
+    columns: list[str] | None = None
+    for line in text.splitlines():
+        s = line.strip()
+        if s.startswith("**") and s.count("**") >= 2:
+            scenario, columns = s[2:s.index("**", 2)], None
+        elif s == HEADER and scenario is not None:
+            columns = [c.strip() for c in s.strip("|").split("|")]
+            tables[scenario] = {}
+        elif columns is not None and s.startswith("|") and not s.startswith("|---"):
+            cells = [c.strip() for c in s.strip("|").split("|")]
+            if len(cells) == len(columns):
+                tables[scenario][cells[0]] = dict(zip(columns, cells))  # type: ignore[index]
+        elif columns is not None and not s.startswith("|"):
+            columns = None
+    return tables
+
+
+def check_published(text: str, results: Mapping[str, Mapping[str, Row]],
+                    paper: Mapping[str, Mapping[str, float]]) -> list[str]:
+    """Every flown figure of the README's tables that `results` does not give, one line
+    each ('scenario / controller / column: published X, flown Y'); also a table or row
+    that the run has and the README lacks. Empty when all agree."""
+    published = published_tables(text)
+    problems = []
+    for scenario, rows in results.items():
+        table = published.get(scenario)
+        if table is None:
+            problems.append(f"{scenario}: no published table")
+            continue
+        for controller, row in rows.items():
+            cells = _cells(row, paper.get(scenario, {}).get(controller))
+            have = table.get(controller)
+            if have is None:
+                problems.append(f"{scenario} / {controller}: no published row")
+                continue
+            for column, _, _ in CHECKED:
+                if have.get(column) != cells[column]:
+                    problems.append(f"{scenario} / {controller} / {column}: published "
+                                    f"{have.get(column)}, flown {cells[column]}")
+    return problems
