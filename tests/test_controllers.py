@@ -170,8 +170,13 @@ def test_mfpc_qp_bounds_hold_when_active() -> None:
 def test_mpc_disturbance_estimate_reads_the_loop_not_the_wind() -> None:
     """A step of wind moves the airspeed (+3 m/s) and turns the ground course (+0.05 rad
     of crab) while the ground speed and the heading stay: no input bias. A loop that
-    holds 1 m/s below its command does leave one: b -> -1 m/s."""
-    ctl = make_controller("mpc", reference_gains())
+    holds 1 m/s below its command does leave one: b -> -1 m/s, when the airspeed's bias
+    is estimated (off by default: a PI speed loop leaves none, and the estimate then only
+    reads the wind), and stays 0 when it is not."""
+    gains = reference_gains()
+    on = dataclasses.replace(gains, mpc=dataclasses.replace(gains.mpc,
+                                                            estimate_airspeed_bias=True))
+    ctl = make_controller("mpc", on)
     ref = circle().reference(0.0)
     ctl.reset(_state(vn=28.0), ref)
     for k in range(400):
@@ -189,6 +194,13 @@ def test_mpc_disturbance_estimate_reads_the_loop_not_the_wind() -> None:
         s = _state(0.01 * k, vn=29.0)
         ctl._observe_bias(s, s.airspeed_mps, 0.01)
     assert ctl._bias[0] == pytest.approx(-1.0, abs=1e-3) and abs(ctl._bias[1]) < 1e-9
+    off = make_controller("mpc", gains)
+    off.reset(_state(vn=29.0), ref)
+    off._airspeed, off._course = 30.0, 0.0
+    for k in range(2000):
+        s = _state(0.01 * k, vn=29.0)
+        off._observe_bias(s, s.airspeed_mps, 0.01)
+    assert off._bias == [0.0, 0.0]
 
 
 def test_mpc_qp_matches_equality_constrained_closed_form() -> None:

@@ -61,7 +61,7 @@ class SampledController(Controller):
     by 1.0 m/s, 0.5 m/s the other way): in eq 27's crosswind a catch-up had left the
     command 11 m/s below the measured airspeed once the vehicle had overtaken, and the
     rate limit took 5.5 s to bring it back. With 1 m/s the laws fly that wind better
-    (MFPC-L1 4.88 -> 3.60 m, MPC 7.49 -> 3.89 m) but worse in severe Dryden turbulence
+    (MFPC-L1 4.88 -> 3.60 m, MPC 5.71 -> 3.67 m) but worse in severe Dryden turbulence
     (MFPC-L1 11.0 -> 27.9 m, PID 11.6 -> 27.7 m): gusts move the airspeed by metres per
     second and the bound drags the command along, which the rate limit then holds. So it
     is off in config/gains.toml (README, *Crosswind*). Only a reported airspeed counts

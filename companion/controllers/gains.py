@@ -174,6 +174,7 @@ class MpcGains:
     tau_airspeed_s: float
     tau_course_s: float
     disturbance_time_s: float
+    estimate_airspeed_bias: bool
     q_along: float
     q_cross: float
     r_airspeed: float

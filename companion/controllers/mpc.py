@@ -7,7 +7,8 @@ Prediction model (physical): a point mass flying the autopilot's closed loops,
     d(chi)/dt = (chi_c - chi) / tau_chi          course loop, first order
 
 with dv = ground speed - airspeed measured now and held over the horizon (the
-along-track wind), and input disturbances b_V, b_chi (y_c + b replaces y_c) estimated
+along-track wind), and input disturbances b_chi and (optionally) b_V, y_c + b replacing
+y_c, estimated
 from the inner loop's measured response (the ground-speed and heading rates, which a
 change of wind does not move) and low-pass filtered: offset-free MPC, so that a loop the
 first-order model does not describe exactly (e.g. one that follows a course ramp
@@ -173,8 +174,16 @@ class MpcController(SampledController):
         response is read from the ground speed's rate and the course's from the heading
         rate (body rates and attitude, which every autopilot reports). Read from the
         airspeed and course rates, as before, eq 27's wind looked like a course bias:
-        crosswind RMSE 14.3 m, 11.2 m of it across the track, against 7.49 m now
+        crosswind RMSE 14.3 m, 11.2 m of it across the track, against 7.49 m after
         (no-wind circle 0.4692 -> 0.4690 m).
+
+        The airspeed's bias is estimated only with `estimate_airspeed_bias`: the
+        emulator's airspeed loop (like TECS or any PI speed loop) has integral action and
+        leaves no standing error, so on the no-wind circle that estimate is exactly zero,
+        while in wind it reads the ground speed's wind-driven rates as a bias (eq 27's
+        crosswind 7.49 m with it, 5.71 m without; moderate turbulence 3.14 -> 1.47 m).
+        The course's is kept: the first-order model lags a course ramp that the loop
+        follows without lag, and the bias (0.05 rad on the circle) is that difference.
         """
         g = self.g
         vg = state.groundspeed_mps
@@ -187,7 +196,8 @@ class MpcController(SampledController):
             raw_v = g.tau_airspeed_s * (vg - vg_prev) / dt - (self.command_airspeed_mps
                                                              - v_prev)
             raw_c = g.tau_course_s * heading_rate - wrap_pi(self.command_course_rad - c_prev)
-            self._bias[0] = clamp(self._bias[0] + k * (raw_v - self._bias[0]), -5.0, 5.0)
+            if g.estimate_airspeed_bias:
+                self._bias[0] = clamp(self._bias[0] + k * (raw_v - self._bias[0]), -5.0, 5.0)
             self._bias[1] = clamp(self._bias[1] + k * (raw_c - self._bias[1]), -0.5, 0.5)
         self._meas_prev = (v_air, state.course_rad, vg)
 
