@@ -37,9 +37,13 @@ class InProcessVehicle(Protocol):
     def step(self, command: GuidanceCommand | AttitudeCommand) -> VehicleState: ...
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class TrackingSample:
-    """One scored sample: where the vehicle was, where it should have been, the cost."""
+    """One scored sample: where the vehicle was, where it should have been, the cost.
+
+    A value, never mutated; not `frozen` because one is built per step and a frozen
+    dataclass costs six times as much to construct (VehicleState says more).
+    """
 
     time_s: float
     north_m: float

@@ -42,9 +42,14 @@ INF = float("inf")
 TWO_PI = 2.0 * math.pi
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class ReferencePoint:
-    """The reference at one instant (NED metres, m/s, rad; course clockwise from north)."""
+    """The reference at one instant (NED metres, m/s, rad; course clockwise from north).
+
+    A value: nothing mutates one once built (`ahead` returns a new one). Not `frozen`
+    for the reason VehicleState is not: one is built per control step, and a frozen
+    13-field dataclass costs 3.6 us to construct against 0.5 us.
+    """
 
     time_s: float
     north_m: float
