@@ -133,7 +133,7 @@ class FlightLoop:
         that sends the command first keeps the scoring (the cross-track search, ~20 %
         of a step) out of its latency."""
         self.score_pending()
-        ref = self.trajectory.reference(state.time_s)
+        ref = self.trajectory.reference(state.time_s, self.controller.preview_s)
         if not self._started:
             self.controller.reset(state, ref)
             self._started = True

@@ -64,6 +64,14 @@ class ReferencePoint:
     centre_e_m: float
     radius_m: float
     along_m: float = 0.0
+    curvature_ahead_1pm: float = NAN  # the path's curvature preview_s ahead (reference())
+
+    @property
+    def turn_curvature_1pm(self) -> float:
+        """The curvature a turn-rate feed-forward should use: the previewed one if the
+        trajectory was asked for a preview, else today's."""
+        k = self.curvature_ahead_1pm
+        return self.curvature_1pm if math.isnan(k) else k
 
     def ahead(self, dt_s: float) -> ReferencePoint:
         """Where this reference will be after `dt_s`, on its current line or circle.
@@ -99,7 +107,7 @@ class Trajectory(Protocol):
     @property
     def duration_s(self) -> float: ...
 
-    def reference(self, t_s: float) -> ReferencePoint: ...
+    def reference(self, t_s: float, preview_s: float = 0.0) -> ReferencePoint: ...
 
     def closest(self, north_m: float, east_m: float,
                 t_hint_s: float | None = None) -> ReferencePoint: ...
@@ -238,16 +246,19 @@ class SegmentPath:
             i -= 1
         return self.segments[i].at(s - self._starts[i])
 
-    def _point(self, t_s: float, s: float) -> ReferencePoint:
+    def _point(self, t_s: float, s: float, preview_s: float = 0.0) -> ReferencePoint:
         n, e, course, k, cn, ce, r = self._locate(s)
         v = self.speed_mps
         alt = self.altitude_m + self.climb_rate_mps * (t_s - self.start_time_s)
+        ahead = self._locate(s + v * preview_s)[3] if preview_s > 0.0 else NAN
         return ReferencePoint(t_s, n, e, alt, v * math.cos(course), v * math.sin(course), v,
-                              course, k, cn, ce, r, s)
+                              course, k, cn, ce, r, s, ahead)
 
-    def reference(self, t_s: float) -> ReferencePoint:
-        """The reference at time `t_s` (the same clock as VehicleState.time_s)."""
-        return self._point(t_s, self.speed_mps * (t_s - self.start_time_s))
+    def reference(self, t_s: float, preview_s: float = 0.0) -> ReferencePoint:
+        """The reference at time `t_s` (the same clock as VehicleState.time_s); with
+        `preview_s` > 0 it also carries the path's curvature that far ahead, for a law
+        whose turn-rate feed-forward must lead the inner loop's lag."""
+        return self._point(t_s, self.speed_mps * (t_s - self.start_time_s), preview_s)
 
     def closest(self, north_m: float, east_m: float,
                 t_hint_s: float | None = None) -> ReferencePoint:

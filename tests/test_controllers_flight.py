@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import pathlib
 import time
 
 import pytest
@@ -188,3 +189,30 @@ def test_airspeed_lead_bound_shortens_the_crosswind_catch_ups() -> None:
                 skip_s=20.0)
         rmse[lead] = r.position_rmse_m
     assert rmse[1.0] < 0.75 * rmse[0.0], rmse
+
+
+def test_mfpc_l1_turn_preview_turns_early_at_corners_and_not_on_a_circle() -> None:
+    """mfpc_l1.turn_preview_s takes eq 23's V kappa from the path ahead (through the
+    flight loop, which asks the trajectory for it). On the circle the curvature ahead is
+    the circle's: the flight is the same to the last digit. On the example box, whose
+    corners switch the curvature, the law starts each turn early (pinned gains, 150 s,
+    after 20 s: 1.20 -> 0.41 m with the inner loop's 0.8 s course lag)."""
+    from companion.flight_loop import FlightLoop, fly_in_process
+    from companion.trajectories import load_trajectory
+    from sim_vehicle.vehicle import TABLE_II
+
+    g = reference_gains()
+    ahead = dataclasses.replace(g, mfpc_l1=dataclasses.replace(g.mfpc_l1, turn_preview_s=0.8))
+    box_file = pathlib.Path(__file__).parents[1] / "config" / "trajectories" / "box.toml"
+    box = load_trajectory(str(box_file)).anchored(TABLE_II.north_m, TABLE_II.east_m,
+                                                  TABLE_II.yaw_rad, 0.0)
+
+    def flight(gains: Gains, path, duration_s: float):
+        loop = FlightLoop(make_controller("mfpc-l1", gains), path)
+        return fly_in_process(_sim(), loop, duration_s)
+
+    circle_path = load_trajectory("circle")
+    assert flight(ahead, circle_path, 30.0).rmse_m == flight(g, circle_path, 30.0).rmse_m
+    plain, early = flight(g, box, 150.0), flight(ahead, box, 150.0)
+    assert not plain.diverged and not early.diverged
+    assert early.rmse_settled_m < 0.6 * plain.rmse_settled_m, (plain, early)

@@ -187,3 +187,22 @@ def test_the_example_box_file_loads_as_a_closed_loop() -> None:
     start = t.reference(0.0)
     lap = t.reference(t.duration_s)
     assert math.hypot(lap.north_m - start.north_m, lap.east_m - start.east_m) < 1e-6
+
+
+def test_reference_previews_the_curvature_ahead() -> None:
+    """reference(t, preview_s) carries the path's curvature preview_s ahead: across the
+    S-curve's switch (50 s) the next arc's, on a circle its own; without a preview the
+    feed-forward curvature is today's."""
+    s = load_trajectory("s-curve")
+    k = 1.0 / 450.0
+    before = s.reference(49.5, 0.8)
+    assert before.curvature_1pm == pytest.approx(k)
+    assert before.curvature_ahead_1pm == pytest.approx(-k)
+    assert before.turn_curvature_1pm == pytest.approx(-k)
+    assert s.reference(49.0, 0.8).turn_curvature_1pm == pytest.approx(k)  # 49.8 s: arc 1
+    assert s.reference(99.5, 0.8).turn_curvature_1pm == 0.0  # the line after the S
+    plain = s.reference(49.5)
+    assert math.isnan(plain.curvature_ahead_1pm) and plain.turn_curvature_1pm == pytest.approx(k)
+    c = load_trajectory("circle")
+    for t in (0.0, 99.9, 150.0):
+        assert c.reference(t, 0.8).turn_curvature_1pm == pytest.approx(k)

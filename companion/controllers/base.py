@@ -39,6 +39,12 @@ class Controller(ABC):
         companion then asks for VFR_HUD at the control rate, not the autopilot's 10 Hz."""
         return False
 
+    @property
+    def preview_s(self) -> float:
+        """How far ahead (s) the law reads the path's curvature, which the flight loop
+        then asks the trajectory for (ReferencePoint.curvature_ahead_1pm); 0: not at all."""
+        return 0.0
+
     @abstractmethod
     def reset(self, state: VehicleState, reference: ReferencePoint) -> None:
         """Forget all history; the next step starts from `state`."""

@@ -156,9 +156,12 @@ class MfpcL1Gains:
     kd_airspeed: float
     p_min: float
     course_lead_max_rad: float
+    turn_preview_s: float
 
     def __post_init__(self) -> None:
         _check(self.l1_m > 0.0, "mfpc_l1.l1_m", "must be > 0")
+        _check(0.0 <= self.turn_preview_s <= 10.0, "mfpc_l1.turn_preview_s",
+               "must be in [0, 10] s")
         _check(0.0 < self.p_min <= 1.0, "mfpc_l1.p_min", "must be in (0, 1]")
         _check(0.0 < self.course_lead_max_rad <= 3.0, "mfpc_l1.course_lead_max_rad",
                "must be in (0, 3]")

@@ -6,6 +6,12 @@ plus Kp e + Kd e_dot of the L1 offset; the integrated course is kept within
 course_lead_max_rad of the measured track (anti-windup). The rolling optimisation of
 mfpc.py adds its input v*(k) on top (u = u_c + v*), predicting with this law in the
 loop: its turn-rate feed-forward V kappa and its feedback on the predicted offset.
+
+`turn_preview_s` > 0 (not the paper's law, off in config/gains.toml) takes kappa in
+V kappa from the path that far ahead: the course loop lags a change of turn rate by
+about its time constant, so a feed-forward that switches where the path's curvature
+switches always turns late. The offset e and p stay the current circle's. On one
+circle nothing changes; at a corner the law starts turning turn_preview_s early.
 """
 
 from __future__ import annotations
@@ -37,8 +43,12 @@ class MfpcL1Controller(MfpcController):
         if state.groundspeed_mps > 1.0:
             self._chi_c = self.command_course_rad
 
+    @property
+    def preview_s(self) -> float:
+        return self.l1.turn_preview_s
+
     def _course_rate(self, state: VehicleState, ref: ReferencePoint) -> float:
-        return state.groundspeed_mps * ref.curvature_1pm
+        return state.groundspeed_mps * ref.turn_curvature_1pm
 
     def _gains(self, state: VehicleState, ref: ReferencePoint) -> tuple[float, float]:
         """(k1, k2) of eq (23): w_n = k1 e + k2 e_dot + V kappa."""
@@ -64,7 +74,7 @@ class MfpcL1Controller(MfpcController):
         e, e_dot = l1_offset(state, ref)
         v = state.groundspeed_mps
         p = l1_p(g.l1_m, ref, g.p_min)
-        self._chi_c += l1_turn_rate(e, e_dot, v, g.l1_m, p, ref.curvature_1pm) * dt
+        self._chi_c += l1_turn_rate(e, e_dot, v, g.l1_m, p, ref.turn_curvature_1pm) * dt
         if v > 1.0:  # anti-windup: the integrated course stays near the measured track
             track = unwrap_near(state.course_rad, self._chi_c)
             self._chi_c = clamp(self._chi_c, track - g.course_lead_max_rad,
