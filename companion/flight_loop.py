@@ -112,6 +112,7 @@ class FlightLoop:
                  xtrack: bool = True, diverged_m: float = DIVERGED_M) -> None:
         self.controller = controller
         self.diverged_m = diverged_m
+        self._preview_s = controller.preview_s  # fixed by the controller's gains
         self.trajectory = trajectory
         self.stats = TrackingStats(settle_s=settle_s)
         self.samples: list[TrackingSample] | None = [] if keep_samples else None
@@ -133,7 +134,7 @@ class FlightLoop:
         that sends the command first keeps the scoring (the cross-track search, ~20 %
         of a step) out of its latency."""
         self.score_pending()
-        ref = self.trajectory.reference(state.time_s, self.controller.preview_s)
+        ref = self.trajectory.reference(state.time_s, self._preview_s)
         if not self._started:
             self.controller.reset(state, ref)
             self._started = True

@@ -64,14 +64,13 @@ class ReferencePoint:
     centre_e_m: float
     radius_m: float
     along_m: float = 0.0
-    curvature_ahead_1pm: float = NAN  # the path's curvature preview_s ahead (reference())
+    preview: tuple[ReferencePoint, ...] = ()  # the path at later times (reference())
 
     @property
     def turn_curvature_1pm(self) -> float:
-        """The curvature a turn-rate feed-forward should use: the previewed one if the
-        trajectory was asked for a preview, else today's."""
-        k = self.curvature_ahead_1pm
-        return self.curvature_1pm if math.isnan(k) else k
+        """The curvature a turn-rate feed-forward should use: the first previewed
+        point's if the trajectory was asked for a preview, else today's."""
+        return self.preview[0].curvature_1pm if self.preview else self.curvature_1pm
 
     def ahead(self, dt_s: float) -> ReferencePoint:
         """Where this reference will be after `dt_s`, on its current line or circle.
@@ -107,7 +106,7 @@ class Trajectory(Protocol):
     @property
     def duration_s(self) -> float: ...
 
-    def reference(self, t_s: float, preview_s: float = 0.0) -> ReferencePoint: ...
+    def reference(self, t_s: float, preview_s: Sequence[float] = ()) -> ReferencePoint: ...
 
     def closest(self, north_m: float, east_m: float,
                 t_hint_s: float | None = None) -> ReferencePoint: ...
@@ -246,19 +245,22 @@ class SegmentPath:
             i -= 1
         return self.segments[i].at(s - self._starts[i])
 
-    def _point(self, t_s: float, s: float, preview_s: float = 0.0) -> ReferencePoint:
+    def _point(self, t_s: float, s: float,
+               preview: tuple[ReferencePoint, ...] = ()) -> ReferencePoint:
         n, e, course, k, cn, ce, r = self._locate(s)
         v = self.speed_mps
         alt = self.altitude_m + self.climb_rate_mps * (t_s - self.start_time_s)
-        ahead = self._locate(s + v * preview_s)[3] if preview_s > 0.0 else NAN
         return ReferencePoint(t_s, n, e, alt, v * math.cos(course), v * math.sin(course), v,
-                              course, k, cn, ce, r, s, ahead)
+                              course, k, cn, ce, r, s, preview)
 
-    def reference(self, t_s: float, preview_s: float = 0.0) -> ReferencePoint:
+    def reference(self, t_s: float, preview_s: Sequence[float] = ()) -> ReferencePoint:
         """The reference at time `t_s` (the same clock as VehicleState.time_s); with
-        `preview_s` > 0 it also carries the path's curvature that far ahead, for a law
-        whose turn-rate feed-forward must lead the inner loop's lag."""
-        return self._point(t_s, self.speed_mps * (t_s - self.start_time_s), preview_s)
+        `preview_s` (seconds ahead) it also carries the path at those later times
+        (`preview`), for a law that must act before the path bends: a turn-rate
+        feed-forward that leads the inner loop's lag, or an MPC's stage targets."""
+        s0 = self.speed_mps * (t_s - self.start_time_s)
+        ahead = tuple(self._point(t_s + d, s0 + self.speed_mps * d) for d in preview_s)
+        return self._point(t_s, s0, ahead)
 
     def closest(self, north_m: float, east_m: float,
                 t_hint_s: float | None = None) -> ReferencePoint:

@@ -191,28 +191,53 @@ def test_airspeed_lead_bound_shortens_the_crosswind_catch_ups() -> None:
     assert rmse[1.0] < 0.75 * rmse[0.0], rmse
 
 
+def _box_from_table_ii():
+    from companion.trajectories import load_trajectory
+    from sim_vehicle.vehicle import TABLE_II
+
+    box_file = pathlib.Path(__file__).parents[1] / "config" / "trajectories" / "box.toml"
+    return load_trajectory(str(box_file)).anchored(TABLE_II.north_m, TABLE_II.east_m,
+                                                   TABLE_II.yaw_rad, 0.0)
+
+
+def _loop_flight(name: str, gains: Gains, path, duration_s: float):
+    from companion.flight_loop import FlightLoop, fly_in_process
+
+    return fly_in_process(_sim(), FlightLoop(make_controller(name, gains), path), duration_s)
+
+
+def test_mpc_path_preview_sees_corners_and_keeps_the_circle() -> None:
+    """mpc.path_preview: the stage targets are the path at the stages' times (the flight
+    loop asks the trajectory for them). On the circle they are the circle's closed form
+    (the flight agrees to rounding); on the example box the MPC turns before each corner
+    (pinned gains, 150 s, after 20 s: 1.12 -> 0.26 m)."""
+    from companion.trajectories import load_trajectory
+
+    g = reference_gains()
+    ahead = dataclasses.replace(g, mpc=dataclasses.replace(g.mpc, path_preview=True))
+    ctl = make_controller("mpc", ahead)
+    assert ctl.preview_s == pytest.approx([g.mpc.prediction_step_s * i for i in range(1, 6)])
+    circle_path = load_trajectory("circle")
+    a, b = (_loop_flight("mpc", x, circle_path, 30.0) for x in (g, ahead))
+    assert b.rmse_m == pytest.approx(a.rmse_m, rel=1e-6)
+    plain, early = (_loop_flight("mpc", x, _box_from_table_ii(), 150.0) for x in (g, ahead))
+    assert not plain.diverged and not early.diverged
+    assert early.rmse_settled_m < 0.4 * plain.rmse_settled_m, (plain, early)
+
+
 def test_mfpc_l1_turn_preview_turns_early_at_corners_and_not_on_a_circle() -> None:
     """mfpc_l1.turn_preview_s takes eq 23's V kappa from the path ahead (through the
     flight loop, which asks the trajectory for it). On the circle the curvature ahead is
     the circle's: the flight is the same to the last digit. On the example box, whose
     corners switch the curvature, the law starts each turn early (pinned gains, 150 s,
-    after 20 s: 1.20 -> 0.41 m with the inner loop's 0.8 s course lag)."""
-    from companion.flight_loop import FlightLoop, fly_in_process
+    after 20 s: 1.16 -> 0.44 m with the inner loop's 0.8 s course lag)."""
     from companion.trajectories import load_trajectory
-    from sim_vehicle.vehicle import TABLE_II
 
     g = reference_gains()
     ahead = dataclasses.replace(g, mfpc_l1=dataclasses.replace(g.mfpc_l1, turn_preview_s=0.8))
-    box_file = pathlib.Path(__file__).parents[1] / "config" / "trajectories" / "box.toml"
-    box = load_trajectory(str(box_file)).anchored(TABLE_II.north_m, TABLE_II.east_m,
-                                                  TABLE_II.yaw_rad, 0.0)
-
-    def flight(gains: Gains, path, duration_s: float):
-        loop = FlightLoop(make_controller("mfpc-l1", gains), path)
-        return fly_in_process(_sim(), loop, duration_s)
-
     circle_path = load_trajectory("circle")
-    assert flight(ahead, circle_path, 30.0).rmse_m == flight(g, circle_path, 30.0).rmse_m
-    plain, early = flight(g, box, 150.0), flight(ahead, box, 150.0)
+    assert (_loop_flight("mfpc-l1", ahead, circle_path, 30.0).rmse_m
+            == _loop_flight("mfpc-l1", g, circle_path, 30.0).rmse_m)
+    plain, early = (_loop_flight("mfpc-l1", x, _box_from_table_ii(), 150.0) for x in (g, ahead))
     assert not plain.diverged and not early.diverged
     assert early.rmse_settled_m < 0.6 * plain.rmse_settled_m, (plain, early)

@@ -189,20 +189,24 @@ def test_the_example_box_file_loads_as_a_closed_loop() -> None:
     assert math.hypot(lap.north_m - start.north_m, lap.east_m - start.east_m) < 1e-6
 
 
-def test_reference_previews_the_curvature_ahead() -> None:
-    """reference(t, preview_s) carries the path's curvature preview_s ahead: across the
-    S-curve's switch (50 s) the next arc's, on a circle its own; without a preview the
-    feed-forward curvature is today's."""
+def test_reference_previews_the_path_ahead() -> None:
+    """reference(t, preview_s) carries the path at those later times: across the
+    S-curve's switch (50 s) the next arc, on a circle the circle; the feed-forward
+    curvature is the first preview's, or today's without one."""
     s = load_trajectory("s-curve")
     k = 1.0 / 450.0
-    before = s.reference(49.5, 0.8)
+    before = s.reference(49.5, (0.8, 2.0))
     assert before.curvature_1pm == pytest.approx(k)
-    assert before.curvature_ahead_1pm == pytest.approx(-k)
+    assert [p.curvature_1pm for p in before.preview] == pytest.approx([-k, -k])
+    later = s.reference(51.5)
+    assert (before.preview[1].time_s, before.preview[1].north_m, before.preview[1].east_m,
+            before.preview[1].course_rad) == pytest.approx(
+        (later.time_s, later.north_m, later.east_m, later.course_rad))
     assert before.turn_curvature_1pm == pytest.approx(-k)
-    assert s.reference(49.0, 0.8).turn_curvature_1pm == pytest.approx(k)  # 49.8 s: arc 1
-    assert s.reference(99.5, 0.8).turn_curvature_1pm == 0.0  # the line after the S
+    assert s.reference(49.0, (0.8,)).turn_curvature_1pm == pytest.approx(k)  # 49.8 s: arc 1
+    assert s.reference(99.5, (0.8,)).turn_curvature_1pm == 0.0  # the line after the S
     plain = s.reference(49.5)
-    assert math.isnan(plain.curvature_ahead_1pm) and plain.turn_curvature_1pm == pytest.approx(k)
+    assert plain.preview == () and plain.turn_curvature_1pm == pytest.approx(k)
     c = load_trajectory("circle")
     for t in (0.0, 99.9, 150.0):
-        assert c.reference(t, 0.8).turn_curvature_1pm == pytest.approx(k)
+        assert c.reference(t, (0.8,)).turn_curvature_1pm == pytest.approx(k)

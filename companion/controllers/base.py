@@ -40,10 +40,10 @@ class Controller(ABC):
         return False
 
     @property
-    def preview_s(self) -> float:
-        """How far ahead (s) the law reads the path's curvature, which the flight loop
-        then asks the trajectory for (ReferencePoint.curvature_ahead_1pm); 0: not at all."""
-        return 0.0
+    def preview_s(self) -> tuple[float, ...]:
+        """The times ahead (s) at which the law reads the path, which the flight loop
+        then asks the trajectory for (ReferencePoint.preview); empty: none."""
+        return ()
 
     @abstractmethod
     def reset(self, state: VehicleState, reference: ReferencePoint) -> None:

@@ -178,6 +178,7 @@ class MpcGains:
     tau_course_s: float
     disturbance_time_s: float
     estimate_airspeed_bias: bool
+    path_preview: bool
     q_along: float
     q_cross: float
     r_airspeed: float

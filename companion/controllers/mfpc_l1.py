@@ -44,8 +44,8 @@ class MfpcL1Controller(MfpcController):
             self._chi_c = self.command_course_rad
 
     @property
-    def preview_s(self) -> float:
-        return self.l1.turn_preview_s
+    def preview_s(self) -> tuple[float, ...]:
+        return (self.l1.turn_preview_s,) if self.l1.turn_preview_s > 0.0 else ()
 
     def _course_rate(self, state: VehicleState, ref: ReferencePoint) -> float:
         return state.groundspeed_mps * ref.turn_curvature_1pm

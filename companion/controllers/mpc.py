@@ -33,8 +33,11 @@ subject to the dynamics (equalities), airspeed_min <= V_c <= airspeed_max and th
 airspeed and course rate bounds as MFPC. e_i is the position error, W_i =
 diag(q_along, q_cross) turned to the stage's path direction, u_ref the reference's
 speed and course and du_ref its course change per step (so a steady turn costs
-nothing). Set up once; every sample updates the dynamics' values (Ax), the stage
-weights (Px), q, l and u, and solves warm-started with OSQP.
+nothing). The stage targets are today's circle or line carried on (`ahead`), or with
+`path_preview` the path itself at the stages' times (ReferencePoint.preview), so that
+a corner inside the horizon is seen before the vehicle reaches it. Set up once; every
+sample updates the dynamics' values (Ax), the stage weights (Px), q, l and u, and
+solves warm-started with OSQP.
 """
 
 from __future__ import annotations
@@ -85,6 +88,12 @@ class MpcController(SampledController):
     """Model-based MPC; gains in [mpc]."""
 
     reads_airspeed = True  # the model's initial state and its disturbance estimate
+
+    @property
+    def preview_s(self) -> tuple[float, ...]:
+        if not self.g.path_preview:
+            return ()
+        return tuple(self.g.prediction_step_s * i for i in range(1, self.N + 1))
 
     def __init__(self, gains: Gains) -> None:
         g = gains.mpc
@@ -210,15 +219,13 @@ class MpcController(SampledController):
         bv, bc = (1.0 - self.aV) * self._bias[0], (1.0 - self.aC) * self._bias[1]
         chi0 = wrap_pi(state.course_rad - ref.course_rad) if state.groundspeed_mps > 1.0 else (
             wrap_pi(self.command_course_rad - ref.course_rad))
-        turn = ref.speed_mps * ref.curvature_1pm * tp  # reference course change per step
-        c, s = math.cos(ref.course_rad), math.sin(ref.course_rad)
-        en, ee = ref.north_m - state.north_m, ref.east_m - state.east_m
-        ra0, rc0 = en * c + ee * s, -en * s + ee * c  # reference relative to the vehicle
+        angs, targets = self._stage_targets(state, ref)
         Ax, aidx, lo, hi = self.Ax, self._aidx, self.lo, self.hi
         self.q[:] = 0.0
         half = 0.5 * tp
-        # p' = (V + dv) [cos chi, sin chi] linearised at stage j about (v_air, chi0 + j turn)
-        lin = [_kinematics(v_air, dv, chi0 + turn * j, half) for j in range(N + 1)]
+        # p' = (V + dv) [cos chi, sin chi] linearised at stage j about (v_air, chi0 +
+        # the reference's course change by then)
+        lin = [_kinematics(v_air, dv, chi0 + angs[j], half) for j in range(N + 1)]
         for i in range(N):
             row = i * NX
             k0, k1 = lin[i], lin[i + 1]
@@ -240,10 +247,10 @@ class MpcController(SampledController):
                 lo[row + 2] = hi[row + 2] = bv
                 lo[row + 3] = hi[row + 3] = bc
             if i == N - 1:  # beyond the horizon the course command keeps turning
-                lo[row + 3] += self.gC * turn
-                hi[row + 3] += self.gC * turn
-            self._stage_cost(i + 1, ref, ra0, rc0, tp)
-        self._input_terms(ref, turn)
+                lo[row + 3] += self.gC * (angs[N] - angs[N - 1])
+                hi[row + 3] += self.gC * (angs[N] - angs[N - 1])
+            self._stage_cost(i + 1, *targets[i])
+        self._input_terms(ref, angs)
         z = self.qp.solve(self.Px, self.q, lo, hi, Ax)
         if z is None:
             return self.command_airspeed_mps, self.command_course_rad
@@ -251,19 +258,40 @@ class MpcController(SampledController):
         return vc, self.command_course_rad + wrap_pi(ref.course_rad + chic
                                                      - self.command_course_rad)
 
-    def _stage_cost(self, i: int, ref: ReferencePoint, ra0: float, rc0: float,
-                    tp: float) -> None:
-        """Weights and linear terms of the position error at stage i."""
-        g, lay = self.g, self.lay
-        # reference position at stage i, on its circle/line, in the frame at k
+    def _stage_targets(self, state: VehicleState, ref: ReferencePoint) -> tuple[
+            list[float], list[tuple[float, float, float]]]:
+        """The reference's course at stages 0..N relative to today's, and at stages
+        1..N its position relative to the vehicle in today's path frame with its course
+        again: on today's circle or line, or (path_preview) the path's own points at
+        those times."""
+        N, tp = self.N, self.g.prediction_step_s
+        c, s = math.cos(ref.course_rad), math.sin(ref.course_rad)
+        en, ee = ref.north_m - state.north_m, ref.east_m - state.east_m
+        ra0, rc0 = en * c + ee * s, -en * s + ee * c  # reference relative to the vehicle
+        if self.g.path_preview and len(ref.preview) == N:
+            angs = [0.0]
+            targets = []
+            for p in ref.preview:
+                angs.append(angs[-1] + wrap_pi(p.course_rad - ref.course_rad - angs[-1]))
+                dn, de = p.north_m - ref.north_m, p.east_m - ref.east_m
+                targets.append((ra0 + dn * c + de * s, rc0 - dn * s + de * c, angs[-1]))
+            return angs, targets
         k = ref.curvature_1pm
-        d = ref.speed_mps * tp * i
-        if k == 0.0:
-            ra, rc, ang = ra0 + d, rc0, 0.0
-        else:
-            ang = k * d
-            ra = ra0 + math.sin(ang) / k
-            rc = rc0 + (1.0 - math.cos(ang)) / k
+        turn = ref.speed_mps * k * tp  # the reference's course change per step
+        targets = []
+        for i in range(1, N + 1):
+            d = ref.speed_mps * tp * i
+            if k == 0.0:
+                targets.append((ra0 + d, rc0, 0.0))
+            else:
+                ang = k * d
+                targets.append((ra0 + math.sin(ang) / k, rc0 + (1.0 - math.cos(ang)) / k, ang))
+        return [turn * j for j in range(N + 1)], targets
+
+    def _stage_cost(self, i: int, ra: float, rc: float, ang: float) -> None:
+        """Weights and linear terms of the position error at stage i, whose reference
+        lies at (ra, rc) in today's path frame with its course turned by ang."""
+        g, lay = self.g, self.lay
         ca, sa = math.cos(ang), math.sin(ang)
         wa, wc = g.q_along, g.q_cross
         w11 = wa * ca * ca + wc * sa * sa
@@ -277,20 +305,22 @@ class MpcController(SampledController):
         self.q[ia] = -2.0 * (w11 * ra + w12 * rc)
         self.q[ic] = -2.0 * (w12 * ra + w22 * rc)
 
-    def _input_terms(self, ref: ReferencePoint, turn: float) -> None:
+    def _input_terms(self, ref: ReferencePoint, angs: list[float]) -> None:
         """Reference-input pull, smoothing, input change bounds, airspeed range.
 
         u_i are the knots of a piecewise-linear command (u_0 applies now), so the
-        first knot is bounded against the command applied last.
+        first knot is bounded against the command applied last; angs: the reference's
+        course at stages 0..N relative to today's.
         """
         g, lay, N, lim = self.g, self.lay, self.N, self.limits
         tp = g.prediction_step_s
         for i in range(N):
             self.q[lay.u(i, 0)] = -2.0 * g.r_airspeed * ref.speed_mps
-            self.q[lay.u(i, 1)] = -2.0 * g.r_course * turn * i
-        # S penalises (u_i - u_{i-1}) - (0, turn) within the plan: only departures from
-        # the reference's own turn cost, not the steady turn itself
+            self.q[lay.u(i, 1)] = -2.0 * g.r_course * angs[i]
+        # S penalises (u_i - u_{i-1}) - (0, turn_i) within the plan: only departures
+        # from the reference's own turn cost, not the steady turn itself
         for i in range(1, N):
+            turn = angs[i] - angs[i - 1]
             self.q[lay.u(i, 1)] -= 2.0 * g.s_course * turn
             self.q[lay.u(i - 1, 1)] += 2.0 * g.s_course * turn
         vprev = self.command_airspeed_mps
