@@ -87,3 +87,17 @@ def test_identify_over_mavlink_prints_and_reports_the_lags(tmp_path) -> None:
     assert got["tau_course_s"] == pytest.approx(want.tau_course_s, rel=0.05), got
     assert f"tau_airspeed_s = {got['tau_airspeed_s']:.3f}" in r.stdout
     assert "position RMSE" not in r.stdout  # a step test is not scored
+
+
+def test_identified_lags_print_as_a_gains_file(tmp_path) -> None:
+    """The printed keys load as a --gains file; the turn preview's lead is offered
+    commented out (a sensitivity, not the project's law)."""
+    from companion.controllers.gains import load_gains
+    from companion.identify import IdentifiedLags
+
+    text = IdentifiedLags(0.7, 0.85, (1500, 1500)).as_gains_toml()
+    f = tmp_path / "lags.toml"
+    f.write_text(text)
+    g = load_gains(str(f))
+    assert (g.mpc.tau_airspeed_s, g.mpc.tau_course_s) == (0.7, 0.85)
+    assert g.mfpc_l1.turn_preview_s == 0.0 and "# turn_preview_s = 0.850" in text
