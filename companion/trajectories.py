@@ -75,14 +75,15 @@ class ReferencePoint:
     def ahead(self, dt_s: float) -> ReferencePoint:
         """Where this reference will be after `dt_s`, on its current line or circle.
 
-        Exact within one segment; used by predictive controllers for their horizon.
+        Exact within one segment; used by predictive controllers for their horizon. The
+        result carries no preview (its times would be the original's).
         """
         ds = self.speed_mps * dt_s
         k = self.curvature_1pm
         if k == 0.0:
             return replace(self, time_s=self.time_s + dt_s, north_m=self.north_m + self.vn_mps
                            * dt_s, east_m=self.east_m + self.ve_mps * dt_s,
-                           along_m=self.along_m + ds)
+                           along_m=self.along_m + ds, preview=())
         a = k * ds
         ca, sa = math.cos(a), math.sin(a)
         dn, de = self.north_m - self.centre_n_m, self.east_m - self.centre_e_m
@@ -92,7 +93,7 @@ class ReferencePoint:
                        north_m=self.centre_n_m + dn * ca - de * sa,
                        east_m=self.centre_e_m + dn * sa + de * ca,
                        vn_mps=self.speed_mps * cc, ve_mps=self.speed_mps * sc,
-                       course_rad=_wrap(course), along_m=self.along_m + ds)
+                       course_rad=_wrap(course), along_m=self.along_m + ds, preview=())
 
 
 class Trajectory(Protocol):

@@ -207,6 +207,7 @@ def test_reference_previews_the_path_ahead() -> None:
     assert s.reference(99.5, (0.8,)).turn_curvature_1pm == 0.0  # the line after the S
     plain = s.reference(49.5)
     assert plain.preview == () and plain.turn_curvature_1pm == pytest.approx(k)
+    assert before.ahead(0.3).preview == ()  # its times would be stale
     c = load_trajectory("circle")
     for t in (0.0, 99.9, 150.0):
         assert c.reference(t, (0.8,)).turn_curvature_1pm == pytest.approx(k)
