@@ -33,9 +33,11 @@ bench: $(STAMP)
 reproduce: $(STAMP)
 	$(VENV)/bin/fw-reproduce --scenario all
 
-# Fly the paper's scenarios again and check every figure of README.md's tables (~30 s).
+# Fly the paper's scenarios and the turbulence study again and check every figure of
+# README.md's tables (~4 min).
 check-readme: $(STAMP)
 	$(VENV)/bin/fw-reproduce --scenario all --check-readme README.md
+	$(PY) -m tools.robustness --intensity all --check-readme README.md
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -106,3 +106,54 @@ def check_published(text: str, results: Mapping[str, Mapping[str, Row]],
                     problems.append(f"{scenario} / {controller} / {column}: published "
                                     f"{have.get(column)}, flown {cells[column]}")
     return problems
+
+
+# ------------------------------------------------ the turbulence table (tools.robustness)
+
+TURBULENCE_HEADER_START = "| controller | light | moderate | severe |"
+
+
+def turbulence_cell(row: Row) -> str:
+    """'mean (mean after 20 s)' of a tools.robustness row, as the README prints it: three
+    decimals below 10 m, four significant digits above."""
+    def fmt(v: object) -> str:
+        if not isinstance(v, (int, float)) or not math.isfinite(v):
+            return "-"
+        return f"{v:.3f}" if abs(v) < 10.0 else f"{v:.4g}"
+
+    return f"{fmt(row.get('rmse_m_mean'))} ({fmt(row.get('rmse_settled_m_mean'))})"
+
+
+def turbulence_table(results: Mapping[str, Mapping[str, Row]]) -> str:
+    """The README's turbulence table from {intensity: {controller: row}} (light, moderate,
+    severe columns; a missing intensity prints '-')."""
+    columns = ("light", "moderate", "severe")
+    controllers = list(dict.fromkeys(c for rows in results.values() for c in rows))
+    out = [TURBULENCE_HEADER_START, "|---|---|---|---|"]
+    for c in controllers:
+        cells = [turbulence_cell(results[i][c]) if c in results.get(i, {}) else "-"
+                 for i in columns]
+        out.append(f"| {c} | " + " | ".join(cells) + " |")
+    return "\n".join(out) + "\n"
+
+
+def check_turbulence(text: str, results: Mapping[str, Mapping[str, Row]]) -> list[str]:
+    """Every cell of the README's turbulence table that `results` does not give, one line
+    each ('intensity / controller: published X, flown Y')."""
+    published: dict[str, dict[str, str]] = {}
+    lines = [s.strip() for s in text.splitlines()]
+    if TURBULENCE_HEADER_START not in lines:
+        return ["no published turbulence table"]
+    for s in lines[lines.index(TURBULENCE_HEADER_START) + 2:]:
+        if not s.startswith("|"):
+            break
+        cells = [c.strip() for c in s.strip("|").split("|")]
+        published[cells[0]] = dict(zip(("light", "moderate", "severe"), cells[1:]))
+    problems = []
+    for intensity, rows in results.items():
+        for controller, row in rows.items():
+            have = published.get(controller, {}).get(intensity)
+            flown = turbulence_cell(row)
+            if have != flown:
+                problems.append(f"{intensity} / {controller}: published {have}, flown {flown}")
+    return problems

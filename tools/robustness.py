@@ -1,14 +1,17 @@
 """Beyond the paper: every controller, on its frozen no-wind gains, in seeded turbulence.
 
-    python -m tools.robustness [--intensity light|moderate|severe] [--seeds N]
+    python -m tools.robustness [--intensity light|moderate|severe|all] [--seeds N]
                                [--controllers pid,...] [--duration S] [--gains FILE]
-                               [--json FILE]
+                               [--json FILE] [--markdown FILE] [--check-readme README.md]
 
 Flies the paper's circle from Table II in Dryden turbulence (sim_vehicle/wind.py), one
 flight per controller for each seed 1..N, and prints, per controller, the mean and the
 worst whole-run RMSE over the seeds, the mean RMSE after 20 s and the mean cross-track
 RMSE. One seed is one gust history, the same for every controller. Nothing here was
-tuned in turbulence: the gains are the ones the no-wind search froze.
+tuned in turbulence: the gains are the ones the no-wind search froze. `--intensity all`
+flies the three intensities of the README's table; --markdown writes that table and
+--check-readme exits 1 naming each of its cells that the run does not give
+(tools/published.py).
 """
 
 from __future__ import annotations
@@ -23,7 +26,10 @@ from companion.controllers.gains import load_gains
 from companion.trajectories import load_trajectory
 from mavlink_bridge.errors import FwUavError
 from sim_vehicle.wind import DRYDEN_SIGMAS
+from tools.published import check_turbulence, turbulence_table
 from tools.reproduce import DEFAULT_CONTROLLERS, check_duration, fly, parse_controllers
+
+INTENSITIES = ("light", "moderate", "severe")
 
 
 def study(controllers: list[str], intensity: str, seeds: int, duration_s: float,
@@ -47,12 +53,16 @@ def study(controllers: list[str], intensity: str, seeds: int, duration_s: float,
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="tools.robustness", description=__doc__.splitlines()[0])
-    p.add_argument("--intensity", choices=sorted(DRYDEN_SIGMAS), default="moderate")
+    p.add_argument("--intensity", choices=[*sorted(DRYDEN_SIGMAS), "all"], default="moderate",
+                   help="one intensity, or all three (the README's table)")
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--controllers", default=",".join(DEFAULT_CONTROLLERS))
     p.add_argument("--duration", type=float, default=160.0, metavar="S")
     p.add_argument("--gains", metavar="FILE", help="gains TOML on top of config/gains.toml")
     p.add_argument("--json", metavar="FILE")
+    p.add_argument("--markdown", metavar="FILE", help="write the README's turbulence table")
+    p.add_argument("--check-readme", metavar="README.md",
+                   help="exit 1 unless the flown figures are that file's turbulence table")
     args = p.parse_args(argv)
     try:
         if not 1 <= args.seeds <= 100:
@@ -61,22 +71,48 @@ def main(argv: list[str] | None = None) -> int:
         controllers = parse_controllers(args.controllers)
         for name in controllers:
             load_gains(args.gains, controller=name)
+        readme = None
+        if args.check_readme is not None:
+            try:
+                readme = pathlib.Path(args.check_readme).read_text()
+            except OSError as exc:
+                raise FwUavError(f"--check-readme: cannot read {args.check_readme}: "
+                                 f"{exc.strerror}") from None
     except FwUavError as exc:
         sys.stderr.write(f"tools.robustness: error: {exc}\n")
         return 2
-    rows = study(controllers, args.intensity, args.seeds, args.duration, args.gains)
-    print(f"circle in Dryden {args.intensity} turbulence, seeds 1..{args.seeds}, "
-          f"{args.duration:g} s, frozen no-wind gains")
+    intensities = INTENSITIES if args.intensity == "all" else (args.intensity,)
+    results = {}
+    for intensity in intensities:
+        rows = results[intensity] = study(controllers, intensity, args.seeds, args.duration,
+                                          args.gains)
+        _print(intensity, rows, args.seeds, args.duration)
+    if args.json:
+        doc = ({"intensities": results} if args.intensity == "all" else
+               {"intensity": args.intensity, "controllers": results[args.intensity]})
+        pathlib.Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
+    if args.markdown:
+        pathlib.Path(args.markdown).write_text(turbulence_table(results))
+    if readme is not None:
+        problems = check_turbulence(readme, results)
+        for line in problems:
+            sys.stderr.write(f"tools.robustness: {args.check_readme}: {line}\n")
+        if problems:
+            return 1
+        print(f"\n{args.check_readme}: every published figure of these runs agrees")
+    return 0
+
+
+def _print(intensity: str, rows: dict[str, dict[str, float]], seeds: int,
+           duration_s: float) -> None:
+    print(f"circle in Dryden {intensity} turbulence, seeds 1..{seeds}, "
+          f"{duration_s:g} s, frozen no-wind gains")
     print(f"{'controller':<9} {'RMSE mean':>10} {'worst':>8} {'>20s mean':>10} "
           f"{'xtrack mean':>12} {'diverged':>9}")
     for name, r in rows.items():
         print(f"{name:<9} {r['rmse_m_mean']:10.4f} {r['rmse_m_worst']:8.4f} "
               f"{r['rmse_settled_m_mean']:10.4f} {r['xtrack_rmse_m_mean']:12.4f} "
               f"{r['diverged']:9d}")
-    if args.json:
-        pathlib.Path(args.json).write_text(json.dumps(
-            {"intensity": args.intensity, "controllers": rows}, indent=2) + "\n")
-    return 0
 
 
 if __name__ == "__main__":
