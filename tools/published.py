@@ -12,7 +12,11 @@ controllers are seeded and replay bit for bit).
 from __future__ import annotations
 
 import math
+import pathlib
+import sys
 from collections.abc import Mapping
+
+from mavlink_bridge.errors import FwUavError
 
 Row = Mapping[str, object]
 
@@ -22,6 +26,26 @@ HEADER = ("| controller | paper RMSE m | ours RMSE m | ours/paper | ours after 2
 CHECKED = (("ours RMSE m", "rmse_m", "{:.4f}"), ("ours/paper", "ratio", "{:.2f}"),
            ("ours after 20 s m", "rmse_settled_m", "{:.4f}"),
            ("cross-track m", "xtrack_rmse_m", "{:.4f}"), ("max m", "max_err_m", "{:.2f}"))
+
+
+def read_readme(path: str) -> str:
+    """The text of a --check-readme file; FwUavError naming it if it cannot be read (the
+    CLIs check this before flying anything)."""
+    try:
+        return pathlib.Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise FwUavError(f"--check-readme: cannot read {path}: {exc.strerror}") from None
+
+
+def report_check(prog: str, path: str, problems: list[str]) -> int:
+    """Each problem on stderr, one line each, and exit status 1; else say that the file
+    agrees and return 0."""
+    for line in problems:
+        sys.stderr.write(f"{prog}: {path}: {line}\n")
+    if problems:
+        return 1
+    print(f"\n{path}: every published figure of these runs agrees")
+    return 0
 
 
 def _cells(row: Row, paper_m: float | None) -> dict[str, str]:

@@ -32,7 +32,7 @@ from companion.trajectories import SegmentPath, Trajectory, load_trajectory
 from mavlink_bridge.errors import FwUavError
 from sim_vehicle.vehicle import TABLE_II, SimVehicle
 from sim_vehicle.wind import parse_wind
-from tools.published import check_published, markdown_tables
+from tools.published import check_published, markdown_tables, read_readme, report_check
 
 PAPER_RMSE_M: dict[str, dict[str, float]] = {
     "circle": {"pid": 13.0635, "mfac": 2.2665, "mfpc-pd": 0.5843, "mfpc-l1": 0.0855},
@@ -162,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
             load_gains(args.gains, controller=name)
         if args.plot:
             from tools import plots
-        readme = None if args.check_readme is None else _read(args.check_readme)
+        readme = None if args.check_readme is None else read_readme(args.check_readme)
     except (FwUavError, ImportError) as exc:
         sys.stderr.write(f"fw-reproduce: error: {exc}\n")
         return 2
@@ -192,20 +192,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.markdown:
         pathlib.Path(args.markdown).write_text(markdown_tables(results, PAPER_RMSE_M))
     if readme is not None:
-        problems = check_published(readme, results, PAPER_RMSE_M)
-        for line in problems:
-            sys.stderr.write(f"fw-reproduce: {args.check_readme}: {line}\n")
-        if problems:
-            return 1
-        print(f"\n{args.check_readme}: every published figure of these runs agrees")
+        return report_check("fw-reproduce", args.check_readme,
+                            check_published(readme, results, PAPER_RMSE_M))
     return 0
-
-
-def _read(path: str) -> str:
-    try:
-        return pathlib.Path(path).read_text()
-    except OSError as exc:
-        raise FwUavError(f"--check-readme: cannot read {path}: {exc.strerror}") from None
 
 
 def _row(result: FlightResult) -> dict[str, object]:

@@ -26,7 +26,7 @@ from companion.controllers.gains import load_gains
 from companion.trajectories import load_trajectory
 from mavlink_bridge.errors import FwUavError
 from sim_vehicle.wind import DRYDEN_SIGMAS
-from tools.published import check_turbulence, turbulence_table
+from tools.published import check_turbulence, read_readme, report_check, turbulence_table
 from tools.reproduce import DEFAULT_CONTROLLERS, check_duration, fly, parse_controllers
 
 INTENSITIES = ("light", "moderate", "severe")
@@ -71,13 +71,7 @@ def main(argv: list[str] | None = None) -> int:
         controllers = parse_controllers(args.controllers)
         for name in controllers:
             load_gains(args.gains, controller=name)
-        readme = None
-        if args.check_readme is not None:
-            try:
-                readme = pathlib.Path(args.check_readme).read_text()
-            except OSError as exc:
-                raise FwUavError(f"--check-readme: cannot read {args.check_readme}: "
-                                 f"{exc.strerror}") from None
+        readme = None if args.check_readme is None else read_readme(args.check_readme)
     except FwUavError as exc:
         sys.stderr.write(f"tools.robustness: error: {exc}\n")
         return 2
@@ -94,12 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.markdown:
         pathlib.Path(args.markdown).write_text(turbulence_table(results))
     if readme is not None:
-        problems = check_turbulence(readme, results)
-        for line in problems:
-            sys.stderr.write(f"tools.robustness: {args.check_readme}: {line}\n")
-        if problems:
-            return 1
-        print(f"\n{args.check_readme}: every published figure of these runs agrees")
+        return report_check("tools.robustness", args.check_readme,
+                            check_turbulence(readme, results))
     return 0
 
 
