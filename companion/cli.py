@@ -168,11 +168,13 @@ def _flight_plan(args: argparse.Namespace) -> tuple[Controller, SegmentPath, Ses
         test = StepTest()
         return test, identification_path(), SessionConfig(
             duration_s=test.plan.duration_s, diverged_m=math.inf, **config)
-    controller = _flagged("--controller", make_controller, args.controller)
-    if args.gains is not None:
+    gains, flag = None, "--controller"
+    if args.gains is not None and args.controller in controller_names():
+        # an unknown name is refused below, as --controller's
         gains = _flagged("--gains", lambda f: load_gains(f, controller=args.controller),
                          args.gains)
-        controller = _flagged("--gains", lambda g: make_controller(args.controller, g), gains)
+        flag = "--gains"  # a value that the controller refuses came from the file
+    controller = _flagged(flag, lambda name: make_controller(name, gains), args.controller)
     path = _flagged("--trajectory", load_trajectory, args.trajectory)
     duration = 160.0 if args.duration is None else args.duration
     return controller, path, SessionConfig(duration_s=duration, **config)
