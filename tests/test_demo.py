@@ -49,5 +49,9 @@ def test_demo_with_three_vehicles(tmp_path) -> None:
         assert report["steps"] > 1200 and report["rmse_m"] < 5.0
         assert (run_dir / f"flight-{sysid}.tlog").stat().st_size > 10_000
         assert f"vehicle {sysid}: RMSE" in out
+    # the same job in-process (24 s from Table II: the start's catch-up, 1.25 m)
+    in_process = json.loads((run_dir / "in_process.json").read_text())
+    assert in_process["steps"] == 2400 and 0.5 < in_process["rmse_m"] < 3.0
+    assert f"in-process (no MAVLink): RMSE {in_process['rmse_m']:.4f} m" in out
     assert (run_dir / "monitor.csv").stat().st_size > 10_000
     assert (run_dir / "track.png").stat().st_size > 10_000

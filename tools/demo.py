@@ -5,10 +5,14 @@
 
 Starts a Zenoh router, then per vehicle i (sysid i + 1) fw-sim --instance i and an
 fw-companion on its offboard port (14540 + i), and one fw-monitor showing every
-vehicle live. At the end it prints each companion's summary beside the paper's figure
-and leaves runs/<timestamp>/: report.json, flight.tlog, monitor.csv, track.png (with
-several vehicles, report-<sysid>.json and flight-<sysid>.tlog). Ctrl-C stops every
-process it started.
+vehicle live. At the end it prints each companion's summary beside the paper's figure,
+and under them the same controller, path, wind and duration flown in-process through
+the same flight loop (fw-reproduce's flight from Table II, about a second; the MAVLink
+flights start wherever the vehicle is when the companion takes over, so the two differ
+by that start as well as by the link). It leaves runs/<timestamp>/:
+report.json, flight.tlog, monitor.csv, track.png, in_process.json (with several
+vehicles, report-<sysid>.json and flight-<sysid>.tlog). Ctrl-C stops every process it
+started.
 """
 
 from __future__ import annotations
@@ -25,7 +29,9 @@ import sys
 import time
 from collections.abc import Iterator, Sequence
 
-from tools.reproduce import PAPER_RMSE_M
+from companion.trajectories import load_trajectory
+from mavlink_bridge.errors import FwUavError
+from tools.reproduce import PAPER_RMSE_M, fly
 
 COMPANION_PORT = 14540
 
@@ -140,6 +146,7 @@ def summarise(run_dir: pathlib.Path, args: argparse.Namespace) -> int:
     paper = PAPER_RMSE_M.get(scenario, {}).get(args.controller)
     print(f"\nfw-demo: {args.controller} on {args.trajectory}, wind {args.wind}, "
           f"{args.vehicles} vehicle(s), speed-up {args.speedup:g}")
+    beside = "" if paper is None else f"  (paper: {paper:.4f} m)"
     status = 0
     for sysid in range(1, args.vehicles + 1):
         path = pathlib.Path(_file(run_dir, "report", ".json", sysid, args.vehicles))
@@ -148,16 +155,34 @@ def summarise(run_dir: pathlib.Path, args: argparse.Namespace) -> int:
             status = 1
             continue
         r = json.loads(path.read_text())
-        beside = "" if paper is None else f"  (paper: {paper:.4f} m)"
-        print(f"  vehicle {sysid}: RMSE {r['rmse_m']:.4f} m{beside}, cross-track "
-              f"{r['xtrack_rmse_m']:.4f} m, max {r['max_err_m']:.3f} m, latency p99 "
-              f"{r['latency_us_p99']:.0f} us, missed steps {r['missed_steps']}")
+        print(f"  vehicle {sysid}: RMSE {r['rmse_m']:.4f} m{beside}, after 20 s "
+              f"{r['rmse_settled_m']:.4f} m, cross-track {r['xtrack_rmse_m']:.4f} m, max "
+              f"{r['max_err_m']:.3f} m, latency p99 {r['latency_us_p99']:.0f} us, missed "
+              f"steps {r['missed_steps']}")
+    status = max(status, summarise_in_process(run_dir, args, beside))
     try:
         plot_tracks(run_dir / "monitor.csv", run_dir / "track.png")
     except ImportError:
         print("  (track.png skipped: matplotlib is not installed)")
     print(f"  files: {run_dir}/")
     return status
+
+
+def summarise_in_process(run_dir: pathlib.Path, args: argparse.Namespace,
+                         beside: str) -> int:
+    """Fly the same job in-process and print it under the MAVLink flights."""
+    try:
+        run = fly(args.controller, load_trajectory(args.trajectory), args.wind,
+                  args.duration)
+    except FwUavError as exc:
+        print(f"  in-process: not flown: {exc}")
+        return 1
+    r = run.result
+    (run_dir / "in_process.json").write_text(json.dumps(r.as_dict(), indent=2) + "\n")
+    print(f"  in-process (no MAVLink): RMSE {r.rmse_m:.4f} m{beside}, after 20 s "
+          f"{r.rmse_settled_m:.4f} m, cross-track {r.xtrack_rmse_m:.4f} m, max "
+          f"{r.max_err_m:.3f} m, step {r.compute_us_median:.0f} us median")
+    return 1 if r.diverged else 0
 
 
 def plot_tracks(csv_path: pathlib.Path, png_path: pathlib.Path) -> None:
