@@ -48,22 +48,27 @@ def _s_of_t(t_end: float, dip: float) -> float:
     return s
 
 
-def test_crosswind_estimate_is_between_zero_and_the_wind_amplitude() -> None:
+def test_crosswind_estimate_leaves_only_the_start() -> None:
+    """Thrust limits the acceleration over the ground, not the airspeed: holding the ground
+    speed in a changing wind needs none, so after 20 s the 1-D optimum has no error and
+    over the run only the start's deficit (more than in still air: eq 27 starts as a
+    headwind component grows)."""
     from tools.bounds import crosswind_along_track_bound
 
     whole, settled = crosswind_along_track_bound(dt=0.2, duration_s=80.0)  # quick version
-    assert 0.05 < settled <= whole < 2.0
-    # in still air the same QP gives only the start-up error, which the strict start
-    # bound already floors
-    assert whole > circle_start_bound().rmse_lower_bound_m
+    assert settled < 1e-3
+    assert circle_start_bound().rmse_lower_bound_m < whole < 0.6
 
 
 def test_crosswind_without_foresight_is_capped_by_the_airspeed_command_rate() -> None:
-    """Eq 27's along-track wind changes at up to 2.75 m/s^2: slewed at 2 m/s^2 even a law
-    that knows the wind now stays far above the paper's 0.64 m; at 3 m/s^2 it need not."""
+    """Eq 27's along-track wind changes at up to 2.75 m/s^2: with the command itself
+    slewed at 2 m/s^2 even a law that knows the wind now stays far above the paper's
+    0.64 m; at 3 m/s^2, or with the bound on the ground speed it asks for, it need not."""
     from tools.bounds import crosswind_causal_estimate
 
     at_limit, _ = crosswind_causal_estimate(2.0)
     faster, _ = crosswind_causal_estimate(3.0)
+    ground, _ = crosswind_causal_estimate(2.0, ground_frame=True)
     assert 1.0 < at_limit < 1.6
     assert faster < 0.05
+    assert ground < 0.05

@@ -91,16 +91,29 @@ def test_lost_airspeed_is_counted_and_the_flight_goes_on(autopilot, tmp_path) ->
 
 def test_a_law_that_does_not_read_airspeed_leaves_vfr_hud_at_its_rate(autopilot,
                                                                       tmp_path) -> None:
-    """PID reads the airspeed only for the shared limiter's lead bound: with that off
-    (a --gains file) nothing asks for VFR_HUD faster than the autopilot sends it."""
+    """PID reads the airspeed only for the shared limiter (its lead bound and its
+    ground-frame rate bound): with both off (a --gains file) nothing asks for VFR_HUD
+    faster than the autopilot sends it."""
     ap, port = autopilot
     gains = tmp_path / "no_lead.toml"
-    gains.write_text("[limits]\nairspeed_lead_max_mps = 0.0\n")
+    gains.write_text("[limits]\nairspeed_lead_max_mps = 0.0\n"
+                     "airspeed_rate_ground_frame = false\n")
     rc, rep, err = _fly(port, tmp_path, "--duration", "3", "--controller", "pid",
                         "--gains", str(gains))
     assert rc == 0, err
     assert rep["streams"] == {"LOCAL_POSITION_NED": "ACCEPTED"}
     assert ap.record.interval_requests == {ids.MSG_ID_LOCAL_POSITION_NED: 1e6 / 100.0}
+
+
+def test_the_ground_frame_rate_bound_asks_for_the_airspeed_at_the_control_rate(
+        autopilot, tmp_path) -> None:
+    """With the project's gains the shared limiter reads the headwind (airspeed less
+    ground speed) every sample, so even PID asks for VFR_HUD at the control rate."""
+    ap, port = autopilot
+    rc, rep, err = _fly(port, tmp_path, "--duration", "3", "--controller", "pid")
+    assert rc == 0, err
+    assert rep["streams"] == {"LOCAL_POSITION_NED": "ACCEPTED", "VFR_HUD": "ACCEPTED"}
+    assert ap.record.interval_requests[ids.MSG_ID_VFR_HUD] == 1e6 / 100.0
 
 
 @pytest.mark.parametrize("autopilot", [Script(reject_setpoints=7)], indirect=True)

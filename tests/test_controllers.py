@@ -302,6 +302,53 @@ def test_airspeed_command_leads_the_measured_airspeed_by_at_most_the_bound(name)
         assert free[-1] > 26.0 + lim.airspeed_rate_max_mps2, free[-1]
 
 
+def _frame_gains(ground: bool):
+    g = reference_gains()
+    return dataclasses.replace(g, limits=dataclasses.replace(
+        g.limits, airspeed_rate_ground_frame=ground))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_airspeed_rate_bound_moves_with_the_headwind_in_the_ground_frame(name) -> None:
+    """Far behind the reference every law asks for speed, at the rate bound. When the
+    headwind grows by 3 m/s over 1 s (airspeed up, ground speed unchanged: no
+    acceleration is needed to keep it), the ground-frame bound lets the command rise by
+    the rate bound plus those 3 m/s (nearly all of which each law takes), the
+    command-frame bound by the rate bound alone;
+    without a headwind change the two are the same command for command."""
+    traj = circle()
+    lim = reference_gains().limits
+
+    def commands(ground: bool, gust: float) -> list[float]:
+        ctl = make_controller(name, _frame_gains(ground))
+        ctl.reset(_state(), traj.reference(0.0))
+        out = []
+        for k in range(200):  # 2 s, 60 m behind the reference, ground speed 25 m/s
+            t = 0.01 * k
+            h = gust * min(1.0, max(0.0, t - 0.5))  # 0 -> gust over t = 0.5 .. 1.5 s
+            s = dataclasses.replace(_state(t, n=25.0 * t - 60.0), airspeed_mps=25.0 + h)
+            out.append(ctl.step(s, traj.reference(t)).airspeed_mps)
+        return out
+
+    assert commands(True, 0.0) == commands(False, 0.0)
+    ground, plain = commands(True, 3.0), commands(False, 3.0)
+    rise = lim.airspeed_rate_max_mps2 * 1.99  # 199 steps after the first command
+    assert plain[-1] - plain[0] <= rise + 1e-9
+    assert 2.5 < ground[-1] - plain[-1] <= 3.0 + 1e-9  # MFAC's law leaves the bound a little
+    # the allowance telescopes: never more than the rate bound plus the headwind's change
+    for k in range(1, len(ground)):
+        h_k = 3.0 * min(1.0, max(0.0, 0.01 * k - 0.5))
+        assert ground[k] - ground[0] <= lim.airspeed_rate_max_mps2 * 0.01 * k + h_k + 1e-9
+
+
+def test_headwind_is_zero_without_wind_and_without_an_airspeed() -> None:
+    climbing = dataclasses.replace(_state(vn=24.0), vd_mps=-7.0, airspeed_mps=25.0)
+    assert base.headwind(climbing) == pytest.approx(0.0, abs=1e-12)
+    assert base.headwind(dataclasses.replace(climbing, airspeed_mps=28.0)) == (
+        pytest.approx(3.0))
+    assert base.headwind(dataclasses.replace(climbing, airspeed_mps=math.nan)) == 0.0
+
+
 @pytest.mark.parametrize("name", NAMES)
 def test_deterministic_and_bounded(name: str) -> None:
     """Same inputs, same commands; every command inside the shared limits."""

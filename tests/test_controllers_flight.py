@@ -172,23 +172,30 @@ def test_mfpc_airspeed_pairing_keeps_a_heavy_along_weight_stable() -> None:
 
 
 def test_airspeed_lead_bound_shortens_the_crosswind_catch_ups() -> None:
-    """Eq 27's crosswind: without the lead bound a catch-up leaves the airspeed command
-    far from the measured airspeed (the inner loop saturated) and the rate limit takes
-    seconds to bring it back; with it the same law recovers sooner. A PID with a firm
-    along-track loop (kp 1.5, kd 0.7, about what the search gave it): [position RMSE
-    after 20 s, lead 1 m/s 4.33 m, off 7.32 m]"""
+    """Eq 27's crosswind with the rate bound on the airspeed command itself: without the
+    lead bound a catch-up leaves the command far from the measured airspeed (the inner
+    loop saturated) and the rate limit takes seconds to bring it back; with it the same
+    law recovers sooner. With the rate bound on the ground speed asked for (the
+    project's), the catch-ups do not happen and the lead bound changes nothing. A PID
+    with a firm along-track loop (kp 1.5, kd 0.7, about what the search gave it):
+    [position RMSE after 20 s: command frame, lead 1 m/s 4.33 m, off 7.32 m; ground
+    frame 1.80 m either way]"""
     from sim_vehicle.wind import parse_wind
 
     rmse = {}
-    for lead in (1.0, 0.0):
-        g = reference_gains()
-        g = dataclasses.replace(
-            g, limits=dataclasses.replace(g.limits, airspeed_lead_max_mps=lead),
-            pid=dataclasses.replace(g.pid, along_kp=1.5, along_kd=0.7))
-        r = fly(make_controller("pid", g), _sim(parse_wind("crosswind")), circle(), 160.0,
-                skip_s=20.0)
-        rmse[lead] = r.position_rmse_m
-    assert rmse[1.0] < 0.75 * rmse[0.0], rmse
+    for ground in (False, True):
+        for lead in (1.0, 0.0):
+            g = reference_gains()
+            g = dataclasses.replace(
+                g, limits=dataclasses.replace(g.limits, airspeed_lead_max_mps=lead,
+                                              airspeed_rate_ground_frame=ground),
+                pid=dataclasses.replace(g.pid, along_kp=1.5, along_kd=0.7))
+            r = fly(make_controller("pid", g), _sim(parse_wind("crosswind")), circle(),
+                    160.0, skip_s=20.0)
+            rmse[ground, lead] = r.position_rmse_m
+    assert rmse[False, 1.0] < 0.75 * rmse[False, 0.0], rmse
+    assert rmse[True, 0.0] < 0.5 * rmse[False, 1.0], rmse
+    assert rmse[True, 1.0] == pytest.approx(rmse[True, 0.0], rel=0.01), rmse
 
 
 def _box_from_table_ii():

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 from sim_vehicle.params import GRAVITY_MPS2, AirframeParams
 from sim_vehicle.vehicle import TABLE_II
@@ -71,16 +72,18 @@ def circle_start_bound(params: AirframeParams | None = None, radius_m: float = 4
 def crosswind_causal_estimate(rate_max_mps2: float, tau_s: float | None = None,
                               radius_m: float = 450.0, omega_radps: float = math.pi / 50.0,
                               duration_s: float = 160.0, dt: float = 0.01,
-                              settle_s: float = 20.0) -> tuple[float, tuple[float, ...]]:
+                              settle_s: float = 20.0, ground_frame: bool = False
+                              ) -> tuple[float, tuple[float, ...]]:
     """Along-track RMSE after settle_s of the best of a family of causal controllers
     that know more than ours: the wind now and its rate, exactly.
 
     The same 1-D picture as crosswind_along_track_bound, but with no foresight: the
     airspeed command is V_ref - w - tau dw/dt (the wind's along-track part fed forward,
-    the inner loop's first-order lag tau led) + kp e + kd de/dt, slewed at rate_max
-    (the shared airspeed-command limit of config/gains.toml); the airspeed follows it
-    with lag tau (default: the gains' mpc.tau_airspeed_s, identified on the emulator).
-    (kp, kd) from a grid.
+    the inner loop's first-order lag tau led) + kp e + kd de/dt, slewed at rate_max as
+    the shared limiter slews it: the command itself (ground_frame False), or the ground
+    speed it asks for, i.e. the command less the headwind (limits.airspeed_rate_ground_
+    frame); the airspeed follows it with lag tau (default: the gains' mpc.tau_airspeed_s,
+    identified on the emulator). (kp, kd) from a grid.
     An estimate for controllers that do not anticipate the wind, not a bound: a law
     that learned eq 27's period could do better.
     """
@@ -102,8 +105,10 @@ def crosswind_causal_estimate(rate_max_mps2: float, tau_s: float | None = None,
             w = wind[k]
             e_dot = v_ref - v - w  # > 0: falling behind
             want = v_ref - w - tau_s * (w - w_prev) / dt + kp * e + kd * e_dot
+            # the headwind is -w: in the ground frame the bound moves with its change
+            base = vc - (w - w_prev) if ground_frame else vc
             w_prev = w
-            vc += dv if want - vc > dv else -dv if want - vc < -dv else want - vc
+            vc = base + (dv if want - base > dv else -dv if want - base < -dv else want - base)
             v += dt * (vc - v) / tau_s
             e += dt * e_dot
             if k >= first:
@@ -118,15 +123,18 @@ def crosswind_causal_estimate(rate_max_mps2: float, tau_s: float | None = None,
 def main() -> int:
     whole, settled = crosswind_along_track_bound()
     print(f"crosswind circle (eq 27): least along-track RMSE {whole:.4f} m over the run, "
-          f"{settled:.4f} m after 20 s (1-D estimate, acceleration-limited airspeed)")
+          f"{settled:.4f} m after 20 s (1-D estimate, acceleration-limited ground speed)")
     from companion.controllers.gains import load_gains
 
-    rate = load_gains().limits.airspeed_rate_max_mps2
-    for r in (rate, 3.0):
-        est, (kp, kd) = crosswind_causal_estimate(r)
-        print(f"crosswind circle, airspeed command slewed at {r:g} m/s^2, no foresight, wind "
-              f"known exactly now: along-track RMSE after 20 s {est:.4f} m (kp {kp:g}, "
-              f"kd {kd:g}; 1-D estimate, not a bound)")
+    limits = load_gains().limits
+    rate = limits.airspeed_rate_max_mps2
+    cases = [(rate, limits.airspeed_rate_ground_frame), (rate, False), (3.0, False)]
+    for r, ground in dict.fromkeys(cases):
+        est, (kp, kd) = crosswind_causal_estimate(r, ground_frame=ground)
+        frame = "the ground speed it asks for" if ground else "the command itself"
+        print(f"crosswind circle, airspeed command slewed at {r:g} m/s^2 ({frame}), no "
+              f"foresight, wind known exactly now: along-track RMSE after 20 s {est:.4f} m "
+              f"(kp {kp:g}, kd {kd:g}; 1-D estimate, not a bound)")
     for dh in (0.0, 2.0):
         b = circle_start_bound(altitude_loss_m=dh)
         print(f"circle from Table II, altitude dip <= {dh:.0f} m: a_max at 25 m/s = "
@@ -163,21 +171,23 @@ def crosswind_along_track_bound(params: AirframeParams | None = None, radius_m: 
 
     A one-dimensional estimate, not a strict bound: the vehicle flies the circle and
     its ground speed along the track is its airspeed (less the crab the cross component
-    costs, linearised) plus the wind's along-track component. Airspeed changes no faster
-    than level flight allows at full and at zero flapping (the largest rates over
-    20-38 m/s). A QP (OSQP) picks the airspeed history that minimises the squared
+    costs, linearised) plus the wind's along-track component. What thrust limits is the
+    vehicle's acceleration over the ground (eq 3: the air mass's own motion needs no
+    force): the ground speed changes no faster than level flight at full flapping allows
+    and slows no faster than at the lowest flapping, each at the airspeed the vehicle
+    then has (taken on the reference, c = the airspeed that holds it, then once more at
+    the solution). A QP (OSQP) picks the airspeed history that minimises the squared
     along-track error; a real controller also carries cross-track error.
+
+    (A first version limited the *airspeed*'s rate by those accelerations and gave
+    0.43 m over the run and 0.42 m after 20 s: wrong physics, since a change of wind
+    changes the airspeed with no acceleration at all.)
     """
     import numpy as np
-    import osqp
-    from scipy import sparse  # osqp depends on scipy
 
     from sim_vehicle.wind import CrossWind
 
     p = params or AirframeParams()
-    speeds = [20.0 + 0.5 * k for k in range(37)]
-    a_up = max(level_flap_accel_at(p, v, p.flap_freq_max_hz) for v in speeds)
-    a_down = -min(level_flap_accel_at(p, v, p.flap_freq_min_hz) for v in speeds)
     n = round(duration_s / dt)
     t = np.arange(1, n + 1) * dt
     v_ref = radius_m * omega_radps
@@ -185,25 +195,42 @@ def crosswind_along_track_bound(params: AirframeParams | None = None, radius_m: 
     w = np.array([CrossWind.lateral_mps(x) for x in t])
     w_along, w_cross = w * np.sin(chi), w * np.cos(chi)
     va0 = math.hypot(TABLE_II.u_mps, TABLE_II.w_mps)
-    # variables x = [v_1..v_n, e_1..e_n]: airspeed and along-track error, with
-    # e_k = e_{k-1} + dt (c_k - v_k) (c = reference speed less the wind's help) and
-    # rate limits on v_k - v_{k-1} (v_0 = the Table II airspeed); minimise sum e^2
+    # c: the airspeed that holds the reference's ground speed (less the wind's help)
     c = v_ref - w_along + w_cross**2 / (2.0 * v_ref)
+    # ground speed g = v - c + v_ref: g_k - g_{k-1} = (v_k - v_{k-1}) - (c_k - c_{k-1})
+    dc = np.r_[0.0, np.diff(c)]
+    airspeed = c
+    for _ in range(2):  # accelerations at c, then at the first solution's airspeed
+        up = np.array([level_flap_accel_at(p, v, p.flap_freq_max_hz) for v in airspeed])
+        down = np.array([level_flap_accel_at(p, v, p.flap_freq_min_hz) for v in airspeed])
+        lo, hi = dc + down * dt, dc + up * dt
+        lo[0], hi[0] = va0 + down[0] * dt, va0 + up[0] * dt
+        e, airspeed = _along_track_qp(c, lo, hi, dt)
+    whole = float(np.sqrt(np.mean(e**2)))
+    settled = float(np.sqrt(np.mean(e[t >= settle_s] ** 2)))
+    return whole, settled
+
+
+def _along_track_qp(c: Any, lo: Any, hi: Any, dt: float) -> tuple[Any, Any]:
+    """(e, v): min sum e^2 over airspeeds v_1..v_n with e_k = e_{k-1} + dt (c_k - v_k)
+    and lo <= [v_1, v_2 - v_1, ..] <= hi (v_0 = the start's airspeed folded into lo)."""
+    import numpy as np
+    import osqp
+    from scipy import sparse  # osqp depends on scipy
+
+    n = len(c)
     eye = sparse.identity(n, format="csc")
     diff = sparse.diags([np.ones(n), -np.ones(n - 1)], [0, -1], format="csc")
     zero = sparse.csc_matrix((n, n))
     a_mat = sparse.vstack([sparse.hstack([diff, zero]), sparse.hstack([dt * eye, diff])],
                           format="csc")
-    lo = np.r_[va0 - a_down * dt, -a_down * dt * np.ones(n - 1), dt * c]
-    hi = np.r_[va0 + a_up * dt, a_up * dt * np.ones(n - 1), dt * c]
     quad = sparse.block_diag([zero, eye], format="csc")
     solver = osqp.OSQP()
-    solver.setup(P=quad, q=np.zeros(2 * n), A=a_mat, l=lo, u=hi, verbose=False,
-                 eps_abs=1e-5, eps_rel=1e-5, max_iter=400000, polishing=True)
-    e = solver.solve(raise_error=True).x[n:]
-    whole = float(np.sqrt(np.mean(e**2)))
-    settled = float(np.sqrt(np.mean(e[t >= settle_s] ** 2)))
-    return whole, settled
+    solver.setup(P=quad, q=np.zeros(2 * n), A=a_mat, l=np.r_[lo, dt * c],
+                 u=np.r_[hi, dt * c], verbose=False, eps_abs=1e-5, eps_rel=1e-5,
+                 max_iter=400000, polishing=True)
+    x = solver.solve(raise_error=True).x
+    return x[n:], x[:n]
 
 
 if __name__ == "__main__":

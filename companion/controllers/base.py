@@ -11,6 +11,29 @@ outer loop runs slower than telemetry); dt is the state time since the last upda
 clamped to (0, limits.dt_max_s]. The vertical channel passes the reference altitude
 through. Every command leaves through the same limiter (airspeed range, airspeed and
 course rates), so all five controllers obey the same bounds.
+
+The airspeed rate bound is an acceleration bound: it keeps the command within what the
+vehicle can follow (2 m/s^2 is about its level acceleration at trim). A change of wind
+moves the airspeed the vehicle needs with no acceleration at all: holding the ground
+speed in a headwind that grows at 2.75 m/s^2 (eq 27) takes an airspeed that grows as
+fast and only the thrust that balances the drag there. So with
+`limits.airspeed_rate_ground_frame` the bound applies to the ground speed the command
+asks for: the command may move by the rate
+bound plus the change of the measured headwind h = V_air - |v_ground| (3-D, so that
+h = 0 without wind) since the last update. h comes from the reported airspeed and
+velocity alone (no model, no wind estimate); the allowance telescopes, so over any
+interval the command moves by at most rate x time plus the change of h, and sensor
+noise on h adds a bounded jitter, never a drift. Without a reported airspeed h = 0 and
+the bound is the plain one. This band is the feasible one: the airspeed follows a
+change of wind unless thrust fights it, so a command that holds while h jumps by more
+than the bound asks for a ground deceleration the vehicle may not have, and the band
+moves the command with h. A band that also allows holding (from the held command to
+the followed one, plus the bound) loosens with sensor noise, since noise then widens it
+one way or the other every step: with 0.1 m/s of GPS velocity noise it let the start's
+catch-up run faster than the bound (docs/crosswind.md), so it is not used. An
+autopilot that reports indicated airspeed makes h carry (1 - sqrt(rho / rho0)) of the
+speed, which lowers the bound by that few per cent. The QPs of MFPC and the MPC keep
+their own bound on the planned airspeed's steps (they predict no wind).
 """
 
 from __future__ import annotations
@@ -66,11 +89,13 @@ class SampledController(Controller):
     saturates the throttle (the emulator's saturates the flapping once the command leads
     by 1.0 m/s, 0.5 m/s the other way): in eq 27's crosswind a catch-up had left the
     command 11 m/s below the measured airspeed once the vehicle had overtaken, and the
-    rate limit took 5.5 s to bring it back. With 1 m/s the laws fly that wind better
-    (MFPC-L1 4.88 -> 3.60 m, MPC 5.71 -> 3.67 m) but worse in severe Dryden turbulence
-    (MFPC-L1 11.0 -> 27.9 m, PID 11.6 -> 27.7 m): gusts move the airspeed by metres per
-    second and the bound drags the command along, which the rate limit then holds. So it
-    is off in config/gains.toml (docs/crosswind.md). Only a reported airspeed counts
+    rate limit took 5.5 s to bring it back. With 1 m/s, and the rate bound on the command
+    itself, the laws fly that wind better (MFPC-L1 4.88 -> 3.60 m, MPC 5.71 -> 3.67 m)
+    but worse in severe Dryden turbulence (MFPC-L1 11.0 -> 27.9 m, PID 11.6 -> 27.7 m):
+    gusts move the airspeed by metres per second and the bound drags the command along,
+    which the rate limit then holds. So it is off in config/gains.toml; with the rate
+    bound on the ground speed (below) the catch-ups it shortened do not happen
+    (docs/crosswind.md). Only a reported airspeed counts
     (the ground speed differs from it by the wind); without one the lead is not bounded.
     """
 
@@ -84,17 +109,22 @@ class SampledController(Controller):
         self._airspeed = 0.0
         self._course = 0.0
         self._measured_airspeed = math.nan
+        self._headwind = 0.0
+        self._headwind_shift = 0.0
         self.updates = 0
 
     @property
     def reads_airspeed(self) -> bool:
-        return self.limits.airspeed_lead_max_mps > 0.0  # the lead bound reads it
+        lim = self.limits  # the lead bound and the ground-frame rate bound read it
+        return lim.airspeed_lead_max_mps > 0.0 or lim.airspeed_rate_ground_frame
 
     def reset(self, state: VehicleState, reference: ReferencePoint) -> None:
         self._t_last = None
         self._airspeed = _clamp(measured_airspeed(state), self.limits.airspeed_min_mps,
                                 self.limits.airspeed_max_mps)
         self._course = state.course_rad if state.groundspeed_mps > 1.0 else reference.course_rad
+        self._headwind = headwind(state)
+        self._headwind_shift = 0.0
         self.updates = 0
         self._reset(state, reference)
 
@@ -110,6 +140,9 @@ class SampledController(Controller):
             dt = min(max(elapsed, 1e-6), self.limits.dt_max_s)
         self._t_last = t
         self._measured_airspeed = state.airspeed_mps
+        if self.limits.airspeed_rate_ground_frame:
+            h = headwind(state)
+            self._headwind_shift, self._headwind = h - self._headwind, h
         airspeed, course = self._update(state, reference, dt)
         self._airspeed, self._course = self._limit(airspeed, course, dt)
         self.updates += 1
@@ -121,7 +154,8 @@ class SampledController(Controller):
         if lead > 0.0 and va > 0.0 and math.isfinite(va):
             airspeed = _clamp(airspeed, va - lead, va + lead)
         dv = lim.airspeed_rate_max_mps2 * dt
-        airspeed = _clamp(airspeed, self._airspeed - dv, self._airspeed + dv)
+        prev = self._airspeed + self._headwind_shift  # 0 unless airspeed_rate_ground_frame
+        airspeed = _clamp(airspeed, prev - dv, prev + dv)
         airspeed = _clamp(airspeed, lim.airspeed_min_mps, lim.airspeed_max_mps)
         dchi = lim.course_rate_max_radps * dt
         course = self._course + _clamp(course - self._course, -dchi, dchi)
@@ -157,6 +191,17 @@ def measured_airspeed(state: VehicleState) -> float:
     """Airspeed if the autopilot reports it, else ground speed."""
     v = state.airspeed_mps
     return v if math.isfinite(v) and v > 0.0 else state.groundspeed_mps
+
+
+def headwind(state: VehicleState) -> float:
+    """Reported airspeed less the 3-D ground speed (m/s; 0 without wind, and when no
+    airspeed is reported)."""
+    va = state.airspeed_mps
+    if not (math.isfinite(va) and va > 0.0):
+        return 0.0
+    vn, ve, vd = state.vn_mps, state.ve_mps, state.vd_mps
+    h = va - math.sqrt(vn * vn + ve * ve + vd * vd)
+    return h if math.isfinite(h) else 0.0
 
 
 def unwrap_near(angle: float, near: float) -> float:

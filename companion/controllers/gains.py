@@ -39,6 +39,7 @@ class LimitGains:
     course_rate_max_radps: float
     dt_max_s: float
     airspeed_lead_max_mps: float  # |command - measured airspeed| bound; 0 = off
+    airspeed_rate_ground_frame: bool  # the rate bound on the ground speed the command asks
 
     def __post_init__(self) -> None:
         _check(0.0 < self.airspeed_min_mps < self.airspeed_max_mps, "limits.airspeed_min_mps",

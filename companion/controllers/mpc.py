@@ -190,7 +190,8 @@ class MpcController(SampledController):
         emulator's airspeed loop (like TECS or any PI speed loop) has integral action and
         leaves no standing error, so on the no-wind circle that estimate is exactly zero,
         while in wind it reads the ground speed's wind-driven rates as a bias (eq 27's
-        crosswind 7.49 m with it, 5.71 m without; moderate turbulence 3.14 -> 1.47 m).
+        crosswind 7.49 m with it, 5.71 m without, both with the rate bound on the
+        command itself; moderate turbulence 3.14 -> 1.47 m).
         The course's is kept: the first-order model lags a course ramp that the loop
         follows without lag, and the bias (0.05 rad on the circle) is that difference.
         """
