@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import random
 
@@ -341,12 +342,34 @@ def test_airspeed_rate_bound_moves_with_the_headwind_in_the_ground_frame(name) -
         assert ground[k] - ground[0] <= lim.airspeed_rate_max_mps2 * 0.01 * k + h_k + 1e-9
 
 
-def test_headwind_is_zero_without_wind_and_without_an_airspeed() -> None:
+def test_headwind_is_zero_without_wind_and_unknown_without_an_airspeed() -> None:
     climbing = dataclasses.replace(_state(vn=24.0), vd_mps=-7.0, airspeed_mps=25.0)
     assert base.headwind(climbing) == pytest.approx(0.0, abs=1e-12)
     assert base.headwind(dataclasses.replace(climbing, airspeed_mps=28.0)) == (
         pytest.approx(3.0))
-    assert base.headwind(dataclasses.replace(climbing, airspeed_mps=math.nan)) == 0.0
+    assert base.headwind(dataclasses.replace(climbing, airspeed_mps=math.nan)) is None
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_losing_or_regaining_the_airspeed_moves_no_command_beyond_the_plain_bound(
+        name) -> None:
+    """In a steady 5 m/s headwind the airspeed goes unknown for 0.5 s, then returns: no
+    step moves the command by more than the plain rate bound (the band neither jumps by
+    the headwind when it is lost nor when it comes back)."""
+    traj = circle()
+    lim = reference_gains().limits
+    ctl = make_controller(name, _frame_gains(True))
+    ctl.reset(_state(), traj.reference(0.0))
+    out = []
+    for k in range(200):  # 60 m behind the reference, at the rate bound
+        t = 0.01 * k
+        known = not 0.5 <= t < 1.0
+        s = dataclasses.replace(_state(t, n=25.0 * t - 60.0),
+                                airspeed_mps=30.0 if known else math.nan)
+        out.append(ctl.step(s, traj.reference(t)).airspeed_mps)
+    steps = [abs(b - a) for a, b in itertools.pairwise(out)]
+    bound = lim.airspeed_rate_max_mps2 * max(ctl.sample_period_s, 0.01)  # per update
+    assert max(steps) <= bound + 1e-9, max(steps)
 
 
 @pytest.mark.parametrize("name", NAMES)

@@ -23,9 +23,11 @@ bound plus the change of the measured headwind h = V_air - |v_ground| (3-D, so t
 h = 0 without wind) since the last update. h comes from the reported airspeed and
 velocity alone (no model, no wind estimate); the allowance telescopes, so over any
 interval the command moves by at most rate x time plus the change of h, and sensor
-noise on h adds a bounded jitter, never a drift. Without a reported airspeed h = 0 and
-the bound is the plain one. This band is the feasible one: the airspeed follows a
-change of wind unless thrust fights it, so a command that holds while h jumps by more
+noise on h adds a bounded jitter, never a drift. Without a reported airspeed the band
+stays where it is (the plain bound), and the first airspeed after a gap only anchors h,
+so losing or regaining VFR_HUD never moves the command by more than the plain bound.
+This band is the feasible one: the airspeed follows a change of wind unless thrust
+fights it, so a command that holds while h jumps by more
 than the bound asks for a ground deceleration the vehicle may not have, and the band
 moves the command with h. A band that also allows holding (from the held command to
 the followed one, plus the bound) loosens with sensor noise, since noise then widens it
@@ -109,7 +111,7 @@ class SampledController(Controller):
         self._airspeed = 0.0
         self._course = 0.0
         self._measured_airspeed = math.nan
-        self._headwind = 0.0
+        self._headwind: float | None = None
         self._headwind_shift = 0.0
         self.updates = 0
 
@@ -141,8 +143,10 @@ class SampledController(Controller):
         self._t_last = t
         self._measured_airspeed = state.airspeed_mps
         if self.limits.airspeed_rate_ground_frame:
-            h = headwind(state)
-            self._headwind_shift, self._headwind = h - self._headwind, h
+            h, last = headwind(state), self._headwind
+            # an unknown airspeed, or the first known one after it, moves nothing
+            self._headwind_shift = 0.0 if h is None or last is None else h - last
+            self._headwind = h
         airspeed, course = self._update(state, reference, dt)
         self._airspeed, self._course = self._limit(airspeed, course, dt)
         self.updates += 1
@@ -193,15 +197,15 @@ def measured_airspeed(state: VehicleState) -> float:
     return v if math.isfinite(v) and v > 0.0 else state.groundspeed_mps
 
 
-def headwind(state: VehicleState) -> float:
-    """Reported airspeed less the 3-D ground speed (m/s; 0 without wind, and when no
-    airspeed is reported)."""
+def headwind(state: VehicleState) -> float | None:
+    """Reported airspeed less the 3-D ground speed (m/s; 0 without wind); None when no
+    airspeed is reported."""
     va = state.airspeed_mps
     if not (math.isfinite(va) and va > 0.0):
-        return 0.0
+        return None
     vn, ve, vd = state.vn_mps, state.ve_mps, state.vd_mps
     h = va - math.sqrt(vn * vn + ve * ve + vd * vd)
-    return h if math.isfinite(h) else 0.0
+    return h if math.isfinite(h) else None
 
 
 def unwrap_near(angle: float, near: float) -> float:
