@@ -122,14 +122,17 @@ class FlightLoop:
         self._started = False
         self._pending: tuple[VehicleState, ReferencePoint, float] | None = None
 
-    def on_state(self, state: VehicleState) -> GuidanceCommand:
+    def on_state(self, state: VehicleState, truth: VehicleState | None = None
+                 ) -> GuidanceCommand:
         """The command for this sample, scored (the first sample also resets the
-        controller)."""
-        command = self.command_for(state)
+        controller). `truth`, where known (in-process, with sensor noise), is what the
+        vehicle really did: it is scored instead of the reported state."""
+        command = self.command_for(state, truth)
         self.score_pending()
         return command
 
-    def command_for(self, state: VehicleState) -> GuidanceCommand:
+    def command_for(self, state: VehicleState, truth: VehicleState | None = None
+                    ) -> GuidanceCommand:
         """The command for this sample, its scoring left for score_pending(): a loop
         that sends the command first keeps the scoring (the cross-track search, ~20 %
         of a step) out of its latency."""
@@ -140,7 +143,8 @@ class FlightLoop:
             self._started = True
         t0 = time.perf_counter()
         command = self.controller.step(state, ref)
-        self._pending = (state, ref, (time.perf_counter() - t0) * 1e6)
+        self._pending = (state if truth is None else truth, ref,
+                         (time.perf_counter() - t0) * 1e6)
         return command
 
     def score_pending(self) -> None:
@@ -197,14 +201,17 @@ def fly_in_process(
     """Fly `loop` against an in-process vehicle (`reset()`/`step(command)`) for a duration.
 
     The controller steps on every emulator step (every dt of vehicle time), as it would
-    on every telemetry sample over MAVLink at the emulator's rate.
+    on every telemetry sample over MAVLink at the emulator's rate. It sees the reported
+    state; a vehicle with a `true_state()` (the emulator) has the true one scored (they
+    differ only with sensor noise or latency).
     """
     state = vehicle.reset()
+    truth: Callable[[], VehicleState] | None = getattr(vehicle, "true_state", None)
     t_start = state.time_s
     t0 = time.perf_counter()
     steps = round(duration_s / vehicle.dt)
     for _ in range(steps):
-        command = loop.on_state(state)
+        command = loop.on_state(state, None if truth is None else truth())
         if on_sample is not None and loop.last is not None:
             on_sample(loop.last)
         if loop.diverged:

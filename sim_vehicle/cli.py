@@ -24,6 +24,7 @@ from mavlink_bridge.telemetry import GeoOrigin
 from sim_vehicle.firmware import Firmware
 from sim_vehicle.offline import fly_offline_circle
 from sim_vehicle.params import AirframeParams, load_params
+from sim_vehicle.sensors import parse_gps_noise
 from sim_vehicle.vehicle import SimVehicle
 from sim_vehicle.wind import WindModel, parse_wind
 
@@ -53,6 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="none | steady:SPEED,FROM_DEG | crosswind | "
                         "dryden:light|moderate|severe[,SEED]")
     p.add_argument("--seed", type=int, default=0, help="seed of every random source")
+    p.add_argument("--gps-noise", metavar="POS_M,VEL_MPS[,LATENCY_S]",
+                   help="white noise on the reported position and velocity (m, m/s) and "
+                        "their latency (s); default: ideal")
     p.add_argument("--dt", type=float, default=0.01, help="integration step (s)")
     m = p.add_argument_group("MAVLink (without --offline)")
     m.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
@@ -125,7 +129,8 @@ def _serve(args: argparse.Namespace, params: AirframeParams, wind: WindModel) ->
 
     sysid = _check_mavlink_args(args)
     origin = parse_home(args.home)
-    firmware = Firmware(SimVehicle(params, wind, dt=args.dt, seed=args.seed))
+    sensors = None if args.gps_noise is None else parse_gps_noise(args.gps_noise)
+    firmware = Firmware(SimVehicle(params, wind, dt=args.dt, seed=args.seed, sensors=sensors))
     _apply_params(firmware, args.param)
     urls = server_endpoints(args.instance, args.out, _tcp(args.tcp))
     endpoint = VehicleEndpoint.open(firmware, urls, system_id=sysid, origin=origin,
@@ -167,6 +172,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         params = load_params(args.params)
         wind = parse_wind(args.wind, dt_s=args.dt)
+        if args.gps_noise is not None:
+            parse_gps_noise(args.gps_noise)  # refuse a bad value before anything starts
+            if args.offline:
+                raise ConfigError("--gps-noise: not with --offline (fw-reproduce "
+                                  "--gps-noise flies the controllers with it)")
         if args.offline:
             return _offline(args, params, wind)
         return _serve(args, params, wind)

@@ -7,6 +7,7 @@ number of steps, as a GPS fix arrives late. Attitude, rates and airspeed pass th
 
 from __future__ import annotations
 
+import math
 import random
 from collections import deque
 from dataclasses import dataclass, replace
@@ -30,6 +31,27 @@ class SensorSpec:
     @property
     def ideal(self) -> bool:
         return self.gps_pos_sigma_m == self.gps_vel_sigma_mps == self.gps_latency_s == 0.0
+
+
+def parse_gps_noise(text: str) -> SensorSpec:
+    """`POS_M,VEL_MPS[,LATENCY_S]` (a --gps-noise value) as a SensorSpec, or ConfigError.
+
+    White noise on every reported sample (at the emulator's rate) is harsher than the
+    output of an autopilot's estimator, which filters a 5-10 Hz GPS with the IMU.
+    """
+    parts = [x.strip() for x in text.split(",")]
+    if not 2 <= len(parts) <= 3:
+        raise ConfigError(f"--gps-noise: expected POS_M,VEL_MPS[,LATENCY_S], got {text!r}")
+    try:
+        values = [float(x) for x in parts]
+    except ValueError:
+        raise ConfigError(f"--gps-noise: expected numbers, got {text!r}") from None
+    if not all(math.isfinite(v) for v in values):
+        raise ConfigError(f"--gps-noise: expected finite numbers, got {text!r}")
+    try:
+        return SensorSpec(*values)
+    except ConfigError as exc:
+        raise ConfigError(f"--gps-noise: {exc}") from None
 
 
 class Sensors:

@@ -72,6 +72,7 @@ class SimVehicle:
         self.wind_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._gust: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._vel: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._true: VehicleState | None = None
         self.reset()
 
     def _make_wind(self, wind: WindModel | str | None) -> WindModel:
@@ -133,9 +134,15 @@ class SimVehicle:
         x = self.x
         vn, ve, vd = self._vel
         wn, we, wd = self.wind_ned
-        true = VehicleState(self.time_s, x[0], x[1], x[2], vn, ve, vd, x[6], x[7], x[8],
-                            x[9], x[10], x[11], self.airspeed_mps, wn, we, wd)
+        true = self._true = VehicleState(self.time_s, x[0], x[1], x[2], vn, ve, vd, x[6],
+                                         x[7], x[8], x[9], x[10], x[11], self.airspeed_mps,
+                                         wn, we, wd)
         return self.sensors.measure(true)
+
+    def true_state(self) -> VehicleState:
+        """The state as it is after the last reset() or step(), before the sensor model
+        (what the flight loop scores: the reported state may carry noise and latency)."""
+        return self._true if self._true is not None else self.state()
 
 
 def _state_from_vehicle_state(s: VehicleState) -> list[float]:

@@ -52,6 +52,7 @@ def test_trajectory_file_is_named_by_its_stem(tmp_path) -> None:
     (["--wind", "steady:x"], "steady:x"),
     (["--duration", "0"], "--duration"),
     (["--trajectory", "/nonexistent.toml"], "nonexistent"),
+    (["--gps-noise", "0.3,x"], "--gps-noise"),
 ])
 def test_bad_input_exits_2(args: list[str], needle: str) -> None:
     r = _reproduce(*args)
@@ -100,3 +101,22 @@ def test_check_names_missing_tables_and_rows() -> None:
     assert check_published(text, more, {}) == [
         "circle / pid / ours/paper: published 0.50, flown -",
         "circle / mpc: no published row", "s-curve: no published table"]
+
+
+def test_with_gps_noise_the_true_track_is_scored() -> None:
+    """The controller sees the noisy reports; the score is the true position's. With
+    0.3 m of white noise on each reported position the reported error could not fall
+    below ~0.42 m (0.3 m in each of two axes), while MFPC-L1's true error after 20 s on
+    the circle stays a few centimetres; the same seed gives the same flight."""
+    from companion.trajectories import load_trajectory
+    from sim_vehicle.sensors import SensorSpec
+    from tools.reproduce import fly
+
+    noisy = SensorSpec(0.3, 0.1, 0.0)
+    runs = [fly("mfpc-l1", load_trajectory("circle"), "none", 60.0, seed=1,
+                sensors=noisy).result for _ in range(2)]
+    scores = [(r.rmse_m, r.rmse_settled_m, r.xtrack_rmse_m, r.max_err_m) for r in runs]
+    assert scores[0] == scores[1]
+    assert runs[0].rmse_settled_m < 0.1, runs[0]
+    ideal = fly("mfpc-l1", load_trajectory("circle"), "none", 60.0).result
+    assert runs[0].rmse_settled_m != ideal.rmse_settled_m  # the noise reached the law

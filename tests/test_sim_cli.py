@@ -9,7 +9,7 @@ import pytest
 
 from mavlink_bridge.errors import ConfigError
 from mavlink_bridge.vocabulary import GuidanceCommand
-from sim_vehicle.sensors import SensorSpec
+from sim_vehicle.sensors import SensorSpec, parse_gps_noise
 from sim_vehicle.vehicle import SimVehicle
 from sim_vehicle.wind import CrossWind, DrydenWind, SteadyWind, WindModel, parse_wind
 from tests.cli_support import run_module
@@ -33,6 +33,9 @@ def test_offline_circle_prints_rmse_and_max_error() -> None:
     (["--params", "{neg_mass}"], "mass_kg"),
     (["--duration", "-3"], "--duration"),
     (["--bogus"], "--bogus"),
+    (["--gps-noise", "0.3"], "--gps-noise: expected POS_M,VEL_MPS"),
+    (["--gps-noise", "0.3,-1"], "--gps-noise: sensor setting gps_vel_sigma_mps"),
+    (["--gps-noise", "0.3,0.1"], "not with --offline"),
 ])
 def test_bad_input_exits_2_with_one_line(tmp_path, args: list[str], needle: str) -> None:
     (tmp_path / "bad_key.toml").write_text("wingspan = 3.0\n")
@@ -89,3 +92,16 @@ def test_gps_noise_is_seeded_and_latency_delays_position() -> None:
     sigma = math.sqrt(sum(e * e for e in err) / len(err))
     assert sigma == pytest.approx(1.0, rel=0.2)
     assert s_ideal.roll_rad == s_a.roll_rad  # attitude passes through
+
+
+@pytest.mark.parametrize(("text", "spec"), [
+    ("0.3,0.1", SensorSpec(0.3, 0.1, 0.0)), (" 1, 0.05, 0.2 ", SensorSpec(1.0, 0.05, 0.2)),
+])
+def test_gps_noise_values(text: str, spec: SensorSpec) -> None:
+    assert parse_gps_noise(text) == spec
+
+
+@pytest.mark.parametrize("text", ["", "1", "1,2,3,4", "a,b", "inf,1", "1,nan", "1,200"])
+def test_bad_gps_noise_is_refused_naming_the_flag(text: str) -> None:
+    with pytest.raises(ConfigError, match="--gps-noise"):
+        parse_gps_noise(text)

@@ -30,6 +30,7 @@ from companion.controllers.gains import Gains, load_gains
 from companion.flight_loop import FlightLoop, FlightResult, TrackingSample, fly_in_process
 from companion.trajectories import SegmentPath, Trajectory, load_trajectory
 from mavlink_bridge.errors import FwUavError
+from sim_vehicle.sensors import SensorSpec, parse_gps_noise
 from sim_vehicle.vehicle import TABLE_II, SimVehicle
 from sim_vehicle.wind import parse_wind
 from tools.published import check_published, markdown_tables, read_readme, report_check
@@ -68,7 +69,8 @@ class Run:
 
 
 def fly(controller: str, trajectory: Trajectory, wind: str, duration_s: float,
-        gains: Gains | None = None, *, keep_samples: bool = False, seed: int = 0) -> Run:
+        gains: Gains | None = None, *, keep_samples: bool = False, seed: int = 0,
+        sensors: SensorSpec | None = None) -> Run:
     """One in-process flight from Table II (the trajectory starts there at t = 0).
 
     The path is anchored as the companion anchors it over MAVLink: its start moved to
@@ -79,7 +81,7 @@ def fly(controller: str, trajectory: Trajectory, wind: str, duration_s: float,
     if isinstance(trajectory, SegmentPath):
         trajectory = trajectory.anchored(TABLE_II.north_m, TABLE_II.east_m,
                                          TABLE_II.yaw_rad, 0.0)
-    vehicle = SimVehicle(wind=parse_wind(wind), seed=seed)
+    vehicle = SimVehicle(wind=parse_wind(wind), seed=seed, sensors=sensors)
     loop = FlightLoop(make_controller(controller, gains), trajectory,
                       keep_samples=keep_samples)
     result = fly_in_process(vehicle, loop, duration_s)
@@ -145,7 +147,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--markdown", metavar="FILE", help="write the tables in the README's form")
     p.add_argument("--check-readme", metavar="README.md",
                    help="exit 1 unless the flown figures are that file's tables")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the wind and the sensors")
+    p.add_argument("--gps-noise", metavar="POS_M,VEL_MPS[,LATENCY_S]",
+                   help="white noise on the reported position and velocity, and their "
+                        "latency (default: ideal sensors)")
     return p
 
 
@@ -156,6 +161,7 @@ def main(argv: list[str] | None = None) -> int:
         check_duration(args.duration)
         controllers = parse_controllers(args.controllers)
         scenarios = _scenarios(args)
+        sensors = None if args.gps_noise is None else parse_gps_noise(args.gps_noise)
         for s in scenarios:
             parse_wind(s.wind)
         for name in controllers:  # refuse a bad gains file before flying anything
@@ -175,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
                 sys.stderr.flush()
             run = fly(name, load_trajectory(scenario.trajectory), scenario.wind,
                       args.duration, load_gains(args.gains, controller=name),
-                      keep_samples=bool(args.plot), seed=args.seed)
+                      keep_samples=bool(args.plot), seed=args.seed, sensors=sensors)
             run.scenario = scenario.name
             runs.append(run)
         if sys.stderr.isatty():
