@@ -18,24 +18,23 @@ moves the airspeed the vehicle needs with no acceleration at all: holding the gr
 speed in a headwind that grows at 2.75 m/s^2 (eq 27) takes an airspeed that grows as
 fast and only the thrust that balances the drag there. So with
 `limits.airspeed_rate_ground_frame` the bound applies to the ground speed the command
-asks for: the command may move by the rate
-bound plus the change of the measured headwind h = V_air - |v_ground| (3-D, so that
-h = 0 without wind) since the last update. h comes from the reported airspeed and
-velocity alone (no model, no wind estimate); the allowance telescopes, so over any
-interval the command moves by at most rate x time plus the change of h, and sensor
-noise on h adds a bounded jitter, never a drift. Without a reported airspeed the band
-stays where it is (the plain bound), and the first airspeed after a gap only anchors h,
-so losing or regaining VFR_HUD never moves the command by more than the plain bound.
-This band is the feasible one: the airspeed follows a change of wind unless thrust
-fights it, so a command that holds while h jumps by more
-than the bound asks for a ground deceleration the vehicle may not have, and the band
-moves the command with h. A band that also allows holding (from the held command to
-the followed one, plus the bound) loosens with sensor noise, since noise then widens it
-one way or the other every step: with 0.1 m/s of GPS velocity noise it let the start's
-catch-up run faster than the bound (docs/crosswind.md), so it is not used. An
-autopilot that reports indicated airspeed makes h carry (1 - sqrt(rho / rho0)) of the
-speed, which lowers the bound by that few per cent. The QPs of MFPC and the MPC keep
-their own bound on the planned airspeed's steps (they predict no wind).
+asks for: the command may move by the rate bound plus the change of the measured
+headwind h = V_air - |v_ground| (3-D, so that h = 0 without wind) since the last update.
+h comes from the reported airspeed and velocity alone (no model, no wind estimate); the
+allowance telescopes, so over any interval the command moves by at most rate x time plus
+the change of h, and sensor noise on h adds a bounded jitter, never a drift. Without a
+reported airspeed the band stays where it is (the plain bound), and the first airspeed
+after a gap only anchors h, so losing or regaining VFR_HUD never moves the command by
+more than the plain bound. This band is the feasible one: the airspeed follows a change
+of wind unless thrust fights it, so a command that holds while h jumps by more than the
+bound asks for a ground deceleration the vehicle may not have, and the band moves the
+command with h. A band that also allows holding (from the held command to the followed
+one, plus the bound) loosens with sensor noise, since noise then widens it one way or
+the other every step: with 0.1 m/s of GPS velocity noise it let the start's catch-up run
+faster than the bound (docs/crosswind.md), so it is not used. An autopilot that reports
+indicated airspeed makes h carry (1 - sqrt(rho / rho0)) of the speed, which lowers the
+bound by that few per cent. The QPs of MFPC and the MPC keep their own bound on the
+planned airspeed's steps (they predict no wind).
 """
 
 from __future__ import annotations
