@@ -24,7 +24,7 @@ from mavlink_bridge.telemetry import GeoOrigin
 from sim_vehicle.firmware import Firmware
 from sim_vehicle.offline import fly_offline_circle
 from sim_vehicle.params import AirframeParams, load_params
-from sim_vehicle.sensors import parse_gps_noise
+from sim_vehicle.sensors import SensorSpec, parse_gps_noise
 from sim_vehicle.vehicle import SimVehicle
 from sim_vehicle.wind import WindModel, parse_wind
 
@@ -124,12 +124,12 @@ def _check_mavlink_args(args: argparse.Namespace) -> int:
     return sysid
 
 
-def _serve(args: argparse.Namespace, params: AirframeParams, wind: WindModel) -> int:
+def _serve(args: argparse.Namespace, params: AirframeParams, wind: WindModel,
+           sensors: SensorSpec | None) -> int:
     from sim_vehicle.endpoint import VehicleEndpoint, server_endpoints
 
     sysid = _check_mavlink_args(args)
     origin = parse_home(args.home)
-    sensors = None if args.gps_noise is None else parse_gps_noise(args.gps_noise)
     firmware = Firmware(SimVehicle(params, wind, dt=args.dt, seed=args.seed, sensors=sensors))
     _apply_params(firmware, args.param)
     urls = server_endpoints(args.instance, args.out, _tcp(args.tcp))
@@ -172,14 +172,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         params = load_params(args.params)
         wind = parse_wind(args.wind, dt_s=args.dt)
-        if args.gps_noise is not None:
-            parse_gps_noise(args.gps_noise)  # refuse a bad value before anything starts
-            if args.offline:
+        sensors = None if args.gps_noise is None else parse_gps_noise(args.gps_noise)
+        if args.offline:
+            if sensors is not None:
                 raise ConfigError("--gps-noise: not with --offline (fw-reproduce "
                                   "--gps-noise flies the controllers with it)")
-        if args.offline:
             return _offline(args, params, wind)
-        return _serve(args, params, wind)
+        return _serve(args, params, wind, sensors)
     except FwUavError as exc:
         sys.stderr.write(f"fw-sim: error: {exc}\n")
         return 2

@@ -72,7 +72,7 @@ class SimVehicle:
         self.wind_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._gust: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._vel: tuple[float, float, float] = (0.0, 0.0, 0.0)
-        self._true: VehicleState | None = None
+        self._true: VehicleState  # set by state(), which reset() below calls
         self.reset()
 
     def _make_wind(self, wind: WindModel | str | None) -> WindModel:
@@ -142,7 +142,7 @@ class SimVehicle:
     def true_state(self) -> VehicleState:
         """The state as it is after the last reset() or step(), before the sensor model
         (what the flight loop scores: the reported state may carry noise and latency)."""
-        return self._true if self._true is not None else self.state()
+        return self._true
 
 
 def _state_from_vehicle_state(s: VehicleState) -> list[float]:

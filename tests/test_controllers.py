@@ -270,10 +270,10 @@ def test_sample_hold_dt_clamp_and_altitude_passthrough() -> None:
         g.limits.dt_max_s) + 0.05 + 1e-9
 
 
-def _lead_gains(lead: float):
+def _limit_gains(**limits: object):
+    """The pinned gains with some of the shared limiter's keys changed."""
     g = reference_gains()
-    return dataclasses.replace(g, limits=dataclasses.replace(g.limits,
-                                                             airspeed_lead_max_mps=lead))
+    return dataclasses.replace(g, limits=dataclasses.replace(g.limits, **limits))
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -285,7 +285,7 @@ def test_airspeed_command_leads_the_measured_airspeed_by_at_most_the_bound(name)
     traj = circle()
 
     def commands(lead: float, airspeed: float) -> list[float]:
-        ctl = make_controller(name, _lead_gains(lead))
+        ctl = make_controller(name, _limit_gains(airspeed_lead_max_mps=lead))
         s0 = _state()
         ctl.reset(s0, traj.reference(0.0))
         out = []
@@ -303,12 +303,6 @@ def test_airspeed_command_leads_the_measured_airspeed_by_at_most_the_bound(name)
         assert free[-1] > 26.0 + lim.airspeed_rate_max_mps2, free[-1]
 
 
-def _frame_gains(ground: bool):
-    g = reference_gains()
-    return dataclasses.replace(g, limits=dataclasses.replace(
-        g.limits, airspeed_rate_ground_frame=ground))
-
-
 @pytest.mark.parametrize("name", NAMES)
 def test_airspeed_rate_bound_moves_with_the_headwind_in_the_ground_frame(name) -> None:
     """Far behind the reference every law asks for speed, at the rate bound. When the
@@ -321,7 +315,7 @@ def test_airspeed_rate_bound_moves_with_the_headwind_in_the_ground_frame(name) -
     lim = reference_gains().limits
 
     def commands(ground: bool, gust: float) -> list[float]:
-        ctl = make_controller(name, _frame_gains(ground))
+        ctl = make_controller(name, _limit_gains(airspeed_rate_ground_frame=ground))
         ctl.reset(_state(), traj.reference(0.0))
         out = []
         for k in range(200):  # 2 s, 60 m behind the reference, ground speed 25 m/s
@@ -358,7 +352,7 @@ def test_losing_or_regaining_the_airspeed_moves_no_command_beyond_the_plain_boun
     the headwind when it is lost nor when it comes back)."""
     traj = circle()
     lim = reference_gains().limits
-    ctl = make_controller(name, _frame_gains(True))
+    ctl = make_controller(name, _limit_gains(airspeed_rate_ground_frame=True))
     ctl.reset(_state(), traj.reference(0.0))
     out = []
     for k in range(200):  # 60 m behind the reference, at the rate bound

@@ -248,8 +248,7 @@ class MpcController(SampledController):
                 lo[row + 2] = hi[row + 2] = bv
                 lo[row + 3] = hi[row + 3] = bc
             if i == N - 1:  # beyond the horizon the course command keeps turning
-                lo[row + 3] += self.gC * (angs[N] - angs[N - 1])
-                hi[row + 3] += self.gC * (angs[N] - angs[N - 1])
+                lo[row + 3] = hi[row + 3] = lo[row + 3] + self.gC * (angs[N] - angs[N - 1])
             self._stage_cost(i + 1, *targets[i])
         self._input_terms(ref, angs)
         z = self.qp.solve(self.Px, self.q, lo, hi, Ax)
