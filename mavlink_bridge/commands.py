@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from mavlink_bridge import ids, px4
+from mavlink_bridge.autopilots import PX4, AutopilotProfile
 from mavlink_bridge.errors import ConfigError
 from mavlink_bridge.link import Link, Target
 from mavlink_bridge.messages import Message
@@ -143,9 +144,11 @@ def set_mode(
     armed: bool = False,
     attempts: int = 3,
     ack_timeout_s: float = 0.5,
+    profile: AutopilotProfile = PX4,
 ) -> CommandResult:
-    """PX4 MAV_CMD_DO_SET_MODE (see px4.set_mode_params); pass the current armed flag."""
-    params = px4.set_mode_params(mode, armed=armed)
+    """MAV_CMD_DO_SET_MODE in the profile's numbers (px4.set_mode_params,
+    ardupilot.set_mode_params); pass the current armed flag."""
+    params = profile.set_mode_params(mode, armed=armed)
     return send_command(
         link, target, ids.MAV_CMD_DO_SET_MODE, params,
         attempts=attempts, ack_timeout_s=ack_timeout_s,

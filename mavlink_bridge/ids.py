@@ -81,10 +81,16 @@ MAV_STATE_POWEROFF = 7
 MAV_STATE_FLIGHT_TERMINATION = 8
 
 # --- MAV_FRAME ------------------------------------------------------------------------
+MAV_FRAME_GLOBAL = 0
 MAV_FRAME_LOCAL_NED = 1
+MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
+MAV_FRAME_GLOBAL_INT = 5
+MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
+MAV_FRAME_LOCAL_OFFSET_NED = 7
 
 # --- MAV_CMD ----------------------------------------------------------------------------
 MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
+MAV_CMD_DO_REPOSITION = 192
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
@@ -158,6 +164,20 @@ VELOCITY_TYPE_MASK = (
 Offboard.set_velocity_ned sends. Also accepted with the yaw bit set (3527). A
 fixed-wing cannot point its nose away from its track, so yaw is ignored."""
 
+PATH_TYPE_MASK = PT_IGNORE_AX | PT_IGNORE_AY | PT_IGNORE_AZ | PT_IGNORE_YAW | PT_IGNORE_YAW_RATE
+"""= 3520: position and velocity used (PX4 fixed-wing: fly the path through the point,
+tangent to the velocity, at trim airspeed)."""
+
+PATH_ACCEL_TYPE_MASK = PT_IGNORE_YAW | PT_IGNORE_YAW_RATE
+"""= 3072: position, velocity and acceleration (its part normal to the velocity is the
+path's curvature)."""
+
+POSITION_TYPE_MASK = (
+    PT_IGNORE_VX | PT_IGNORE_VY | PT_IGNORE_VZ | PT_IGNORE_AX | PT_IGNORE_AY | PT_IGNORE_AZ
+    | PT_IGNORE_YAW | PT_IGNORE_YAW_RATE
+)
+"""= 3576: position only (PX4 fixed-wing: fly to the point, then loiter about it)."""
+
 # --- ATTITUDE_TARGET_TYPEMASK (SET_ATTITUDE_TARGET.type_mask; set = ignore) ----------
 AT_IGNORE_ROLL_RATE = 1
 AT_IGNORE_PITCH_RATE = 2
@@ -168,6 +188,9 @@ AT_IGNORE_ATTITUDE = 128
 
 ATTITUDE_TYPE_MASK = AT_IGNORE_ROLL_RATE | AT_IGNORE_PITCH_RATE | AT_IGNORE_YAW_RATE
 """= 7: quaternion and thrust used, body rates ignored."""
+
+BODY_RATE_TYPE_MASK = AT_IGNORE_ATTITUDE
+"""= 128: body rates and thrust used, the quaternion ignored."""
 
 # --- PX4 custom modes (px4_custom_mode.h): custom_mode = main << 16 | sub << 24 ---------
 PX4_MAIN_MODE_MANUAL = 1

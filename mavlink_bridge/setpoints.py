@@ -137,6 +137,31 @@ def encode_guidance(
     )  # fmt: skip
 
 
+def encode_path(
+    cmd: GuidanceCommand,
+    north_m: float,
+    east_m: float,
+    target: Target,
+    *,
+    time_boot_ms: int = 0,
+    limits: SetpointLimits = DEFAULT_LIMITS,
+) -> Message:
+    """SET_POSITION_TARGET_LOCAL_NED, type_mask ids.PATH_TYPE_MASK (position + velocity):
+    the straight path through (north_m, east_m) along the commanded course, at the
+    commanded altitude. PX4 fixed-wing flies such a path at its trim airspeed
+    (FW_AIRSPD_TRIM): the velocity's magnitude (the commanded airspeed here) is not read."""
+    check_guidance(cmd, limits)
+    _finite("north_m", north_m)
+    _finite("east_m", east_m)
+    vx = cmd.airspeed_mps * math.cos(cmd.course_rad)
+    vy = cmd.airspeed_mps * math.sin(cmd.course_rad)
+    return ids.dialect.MAVLink_set_position_target_local_ned_message(
+        time_boot_ms, target.system_id, target.component_id, ids.MAV_FRAME_LOCAL_NED,
+        ids.PATH_TYPE_MASK, north_m, east_m, -cmd.altitude_m, vx, vy, 0.0,
+        0.0, 0.0, 0.0, 0.0, 0.0,
+    )  # fmt: skip
+
+
 def decode_guidance(msg: Message, limits: SetpointLimits = DEFAULT_LIMITS) -> GuidanceCommand:
     """The guidance command of a SET_POSITION_TARGET_LOCAL_NED, or SetpointRejected."""
     _check_frame(msg)

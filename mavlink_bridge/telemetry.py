@@ -8,7 +8,8 @@ An airspeed older than AIRSPEED_MAX_AGE_S of vehicle time is reported as NaN (co
 `stale_airspeed`): a law that reads it every sample then falls back to the ground speed
 instead of flying on a frozen value.
 Until the first ATTITUDE it returns None (a state without attitude is not flyable).
-HEARTBEAT gives VehicleStatus (PX4 mode name, armed, system status, heartbeat age).
+HEARTBEAT gives VehicleStatus (the mode in its firmware's names, armed, system status,
+heartbeat age).
 
 Encoding (emulator side): telemetry_messages(state, origin) gives the same messages
 in MAVLink units, LOCAL_POSITION_NED last so that a decoder ticks with fresh attitude.
@@ -22,7 +23,7 @@ import math
 import time
 from dataclasses import dataclass
 
-from mavlink_bridge import ids, px4
+from mavlink_bridge import autopilots, ids, px4
 from mavlink_bridge.commands import CommandResult, send_command
 from mavlink_bridge.errors import ConfigError
 from mavlink_bridge.link import DEFAULT_TARGET, Link, Target
@@ -267,12 +268,9 @@ class TelemetryDecoder:
         if hb is None:
             return None
         now = time.monotonic() if now_s is None else now_s
-        mode = px4.decode_custom_mode(hb.custom_mode)
-        if hb.autopilot != ids.MAV_AUTOPILOT_PX4:
-            mode = px4.UNKNOWN
         return VehicleStatus(
             heartbeat_age_s=now - self._heartbeat_at,
-            mode=mode,
+            mode=autopilots.decode_mode(hb.autopilot, hb.custom_mode),
             armed=px4.is_armed(hb.base_mode),
             system_status=hb.system_status,
             custom_mode=hb.custom_mode,
