@@ -2,16 +2,25 @@
 
     fw-companion --connect udpin:0.0.0.0:14540 --controller mfpc-l1 --trajectory circle
 
-Waits for the autopilot's heartbeat, asks for 100 Hz telemetry, streams setpoints,
-switches to OFFBOARD, flies the trajectory anchored where the vehicle is when control
-starts, hands back to AUTO_LOITER at the end (duration of vehicle time, Ctrl-C,
-SIGTERM) and writes its report. With --identify it flies a 40 s step test instead and
-prints the inner loop's lags as the MPC's gains (companion/identify.py).
+Waits for the autopilot's heartbeat and takes its dialect from it (PX4 or ArduPlane),
+asks for 100 Hz telemetry, checks that the vehicle is armed, airborne and in a mode the
+operator allows, takes the control mode (OFFBOARD on PX4, GUIDED on ArduPlane), flies the
+trajectory anchored where the vehicle is when control starts, and at the end (duration
+of vehicle time, Ctrl-C, SIGTERM) hands back to the mode it took the vehicle from and
+writes its report. Should anyone else change the mode (pilot, ground station, failsafe),
+it stops at once, commands nothing and exits 5. With --identify it flies a 40 s step
+test instead and prints the inner loop's lags as the MPC's gains (companion/identify.py).
 
-Exit status: 0 flown and handed back; 2 bad option, connection string or config file;
-3 no autopilot heartbeat within --timeout; 4 OFFBOARD not accepted within --timeout;
-5 the flight was cut short (telemetry lost, vehicle left OFFBOARD, divergence) or the
-hand-back was not accepted (the report is still written); 130 stopped before control.
+Exit status:
+  0  flown to the end (or stopped by Ctrl-C/SIGTERM) and handed back
+  2  bad option, connection string or config file
+  3  no vehicle: no autopilot heartbeat within --timeout, or its telemetry was lost
+  4  refused: a pre-engage check failed, the autopilot is not one we speak, or it did
+     not accept the control mode within --timeout
+  5  control taken away: the vehicle left the companion's mode by someone else's action
+  6  diverged: the tracking error passed 500 m (handed back)
+  7  flown, but the hand-back mode was not accepted
+  130 stopped before control
 """
 
 from __future__ import annotations
@@ -28,26 +37,30 @@ from typing import TypeVar
 from companion.attitude_loop import AttitudeLoop, load_attitude_gains
 from companion.controllers.base import Controller, controller_names, make_controller
 from companion.controllers.gains import load_gains
+from companion.engage import EngageLimits
 from companion.identify import StepTest, identification_path
 from companion.mavlink_session import (
     SETPOINT_MODES,
     CompanionSession,
+    ControlTaken,
+    EngageRefused,
     Interrupted,
     NoHeartbeat,
-    OffboardRefused,
     SessionConfig,
+    SessionOutcome,
 )
 from companion.report import build_report, check_writable, write_report
 from companion.trajectories import SegmentPath, load_trajectory
 from companion.zenoh_out import ZenohTelemetry
 from mavlink_bridge import ids
+from mavlink_bridge.autopilots import AUTOPILOT_CHOICES
 from mavlink_bridge.errors import ConfigError, FwUavError, LinkError
 from mavlink_bridge.link import Link
 from mavlink_bridge.zenoh_config import add_zenoh_arguments, settings_from_args
 
 DEFAULT_CONNECT = f"udpin:0.0.0.0:{ids.OFFBOARD_UDP_PORT}"
-EXIT_OK, EXIT_USAGE, EXIT_NO_HEARTBEAT, EXIT_NO_OFFBOARD, EXIT_CUT_SHORT = 0, 2, 3, 4, 5
-EXIT_INTERRUPTED = 130
+EXIT_OK, EXIT_USAGE, EXIT_NO_VEHICLE, EXIT_REFUSED, EXIT_TAKEN_AWAY = 0, 2, 3, 4, 5
+EXIT_DIVERGED, EXIT_HANDBACK_REFUSED, EXIT_INTERRUPTED = 6, 7, 130
 PROG = "fw-companion"
 DEFAULT_CONTROLLER = "mfpc-l1"
 DEFAULT_TRAJECTORY = "circle"
@@ -85,9 +98,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help="trajectory controller (default mfpc-l1; see --list-controllers)")
     p.add_argument("--trajectory", default=DEFAULT_TRAJECTORY, metavar="NAME|FILE",
                    help="circle, s-curve or a trajectory TOML file (default circle)")
-    p.add_argument("--setpoint", default="velocity", choices=SETPOINT_MODES,
-                   help="velocity: SET_POSITION_TARGET_LOCAL_NED; attitude: the companion "
-                        "closes course/altitude/airspeed and sends SET_ATTITUDE_TARGET")
+    p.add_argument("--autopilot", default="auto", choices=AUTOPILOT_CHOICES,
+                   help="the firmware's dialect (default auto: from the heartbeat)")
+    p.add_argument("--setpoint", default=None, choices=SETPOINT_MODES,
+                   help="PX4: attitude (default; SET_ATTITUDE_TARGET, the companion closes "
+                        "course/altitude/airspeed) or path (position + velocity at trim "
+                        "airspeed); ArduPlane: guided (default; GUIDED_CHANGE_HEADING/"
+                        "_SPEED/_ALTITUDE) or attitude; velocity: fw-sim's "
+                        "--guidance-extension only, no firmware flies it")
+    p.add_argument("--from-modes", metavar="MODE[,MODE]",
+                   help="modes the companion may take the vehicle from (default: the hold "
+                        "mode, AUTO_LOITER on PX4, LOITER on ArduPlane)")
+    p.add_argument("--handback-mode", metavar="MODE",
+                   help="mode to hand back to at the end (default: the one taken from)")
+    p.add_argument("--min-altitude", type=float, default=10.0, metavar="M",
+                   help="refuse to engage below this altitude above home (default 10)")
+    p.add_argument("--min-airspeed", type=float, default=10.0, metavar="M/S",
+                   help="refuse to engage below this airspeed (default 10)")
     p.add_argument("--duration", type=_positive, metavar="S",
                    help="flight length in vehicle seconds (default 160)")
     p.add_argument("--identify", action="store_true",
@@ -156,8 +183,14 @@ def _other_cores(cpu: int | None) -> set[int] | None:
 
 def _flight_plan(args: argparse.Namespace) -> tuple[Controller, SegmentPath, SessionConfig]:
     """The controller, the path and the session settings the options ask for."""
-    config = {"setpoint": args.setpoint, "timeout_s": args.timeout,
-              "status_line": sys.stderr.isatty()}
+    modes = None if args.from_modes is None else tuple(
+        m for m in args.from_modes.split(",") if m.strip())
+    limits = _flagged("--min-altitude/--min-airspeed", lambda _: EngageLimits(
+        min_altitude_m=args.min_altitude, min_airspeed_mps=args.min_airspeed,
+        from_modes=modes), None)
+    config = {"setpoint": args.setpoint, "autopilot": args.autopilot,
+              "handback_mode": args.handback_mode, "limits": limits,
+              "timeout_s": args.timeout, "status_line": sys.stderr.isatty()}
     if args.identify:
         for flag, given in (("--duration", args.duration is not None),
                             ("--gains", args.gains is not None),
@@ -194,7 +227,7 @@ def _prepare(args: argparse.Namespace) -> tuple[CompanionSession, Link, ZenohTel
         check_writable(args.report, "--report")
     controller, path, config = _flight_plan(args)
     attitude = None
-    if args.setpoint == "attitude":
+    if args.attitude_gains is not None:
         attitude = AttitudeLoop(_flagged("--attitude-gains", load_attitude_gains,
                                          args.attitude_gains))
     try:
@@ -220,6 +253,34 @@ def _prepare(args: argparse.Namespace) -> tuple[CompanionSession, Link, ZenohTel
     return session, link, telemetry
 
 
+def _exit_status(outcome: SessionOutcome) -> int:
+    """The exit status of a flown session (see the module docstring)."""
+    if outcome.takeover is not None:
+        return EXIT_TAKEN_AWAY
+    if outcome.end_reason == "telemetry lost":
+        return EXIT_NO_VEHICLE
+    if outcome.end_reason == "diverged":
+        return EXIT_DIVERGED
+    return EXIT_OK if outcome.clean else EXIT_HANDBACK_REFUSED
+
+
+def _fly(session: CompanionSession) -> SessionOutcome | int:
+    """Run the session; an exit status when it ended before control."""
+    refusals: tuple[tuple[type[Exception], int, str], ...] = (
+        (NoHeartbeat, EXIT_NO_VEHICLE, "error: "), (EngageRefused, EXIT_REFUSED, "error: "),
+        (ControlTaken, EXIT_TAKEN_AWAY, "control taken away: "),
+        (Interrupted, EXIT_INTERRUPTED, ""))
+    try:
+        with _stop_on_signals(session):
+            return session.run()
+    except (NoHeartbeat, EngageRefused, ControlTaken, Interrupted) as exc:
+        for kind, status, lead in refusals:
+            if isinstance(exc, kind):
+                sys.stderr.write(f"{PROG}: {lead}{exc}\n")
+                return status
+        raise
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.list_controllers:
@@ -231,33 +292,26 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.write(f"{PROG}: error: {exc}\n")
         return EXIT_USAGE
     try:
-        with _stop_on_signals(session):
-            outcome = session.run()
-    except NoHeartbeat as exc:
-        sys.stderr.write(f"{PROG}: error: {exc}\n")
-        return EXIT_NO_HEARTBEAT
-    except OffboardRefused as exc:
-        sys.stderr.write(f"{PROG}: error: {exc}\n")
-        return EXIT_NO_OFFBOARD
-    except Interrupted as exc:
-        sys.stderr.write(f"{PROG}: {exc}\n")
-        return EXIT_INTERRUPTED
+        outcome = _fly(session)
     finally:
         link.close()
         if telemetry is not None:
             telemetry.close()
+    if isinstance(outcome, int):
+        return outcome
     identified, why = None, ""
     if isinstance(session.controller, StepTest):
         try:
             identified = session.controller.result()
         except ConfigError as exc:
             why = str(exc)
-    report = build_report(outcome, session.controller.name,
-                          _trajectory_label(args), args.setpoint,
+    report = build_report(outcome, session.controller.name, _trajectory_label(args),
                           identified)
     if args.report is not None:
         write_report(report, args.report)
     print(report.summary())
+    if outcome.takeover is not None:
+        sys.stderr.write(f"{PROG}: {outcome.takeover.line()}; nothing more commanded\n")
     if identified is not None:
         print(f"identified inner loop (first-order fits, {identified.samples[0]} and "
               f"{identified.samples[1]} samples): airspeed tau {identified.tau_airspeed_s:.3f} s,"
@@ -265,11 +319,11 @@ def main(argv: list[str] | None = None) -> int:
               + identified.as_gains_toml(), end="")
     elif why:
         sys.stderr.write(f"{PROG}: error: {why}\n")
-        return EXIT_CUT_SHORT
+        return EXIT_TAKEN_AWAY if outcome.takeover is not None else EXIT_REFUSED
     refused = {n: r for n, r in outcome.streams.items() if r != "ACCEPTED"}
     if refused:
         sys.stderr.write(f"{PROG}: warning: stream rates not accepted: {refused}\n")
-    return EXIT_OK if outcome.clean else EXIT_CUT_SHORT
+    return _exit_status(outcome)
 
 
 if __name__ == "__main__":

@@ -1,97 +1,114 @@
 """The MAVLink shell around the flight loop: a vehicle known only through its messages.
 
     session = CompanionSession(link, controller, path, SessionConfig(...))
-    outcome = session.run()            # heartbeat -> streams -> OFFBOARD -> fly -> hand back
+    outcome = session.run()   # heartbeat -> dialect -> checks -> take the mode -> fly -> end
 
 Phases:
 1. wait for the autopilot's HEARTBEAT (NoHeartbeat after `timeout_s`); the telemetry
    decoder locks onto that vehicle and setpoints are addressed to it;
-2. ask for LOCAL_POSITION_NED (and VFR_HUD in attitude mode) at
+2. the dialect: `autopilot` auto takes the firmware from the heartbeat's autopilot field
+   (PX4 or ArduPilot, anything else refused); the setpoint mode defaults to the
+   firmware's (mavlink_bridge.autopilots) and must be one it flies;
+3. ask for LOCAL_POSITION_NED (and VFR_HUD where the airspeed is read every sample) at
    `telemetry_rate_hz` (100 Hz: the controller steps every 10 ms of vehicle time, as in
    the in-process flight);
-3. stream a hold setpoint (the current course, airspeed and altitude; in attitude mode
-   the current attitude at trim thrust) at HOLD_RATE_HZ of vehicle time, and after
-   `offboard_stream_s` ask for OFFBOARD, again until accepted (OffboardRefused after
-   `timeout_s`); the command waits for its ACK on a side thread so that the stream
-   never pauses;
-4. fly: the first position sample after the ACK anchors the trajectory (position,
-   course, vehicle time); then every new sample goes through the one FlightLoop, and
-   with `setpoint="attitude"` through the AttitudeLoop, and out as a setpoint. The
-   flight ends after `duration_s` of vehicle time, on `stop()` (signals), on telemetry
-   silence longer than `timeout_s`, when the vehicle leaves OFFBOARD, or on divergence;
-5. hand back: ask for `handback_mode` (AUTO_LOITER) until accepted or `timeout_s`.
+4. the pre-engage checks (companion.engage): fresh heartbeat, armed, airborne, fresh
+   position, a mode the operator allows; a failure is EngageRefused, nothing commanded;
+5. take the control mode (OFFBOARD on PX4, GUIDED on ArduPlane): on PX4 after hold
+   setpoints for `offboard_stream_s` of vehicle time (PX4 wants one younger than
+   COM_OF_LOSS_T), on ArduPlane at once (it drops setpoints outside GUIDED); asked again
+   until accepted (EngageRefused after `timeout_s`), the command waiting for its ACK on
+   a side thread so that the hold stream never pauses. Should the vehicle leave the
+   allowed modes meanwhile, ControlTaken: the companion commands nothing more;
+6. fly: the first position sample after the ACK anchors the trajectory (position,
+   course, vehicle time); then every new sample goes through the one FlightLoop and out
+   through the dialect's setpoint writer (companion.setpoint_writers). The flight ends
+   after `duration_s` of vehicle time, on `stop()` (signals), on telemetry silence
+   longer than `timeout_s`, on divergence, or when the vehicle leaves the control mode
+   by anyone else's action (pilot, ground station, failsafe): control taken away;
+7. the end: only a flight the companion ended itself (duration, stop, divergence) is
+   handed back, to `handback_mode` or else the mode the vehicle was taken from. A flight
+   whose control was taken away, or whose telemetry was lost, commands nothing more.
 
 Every sample is flown, in order, so that the controller sees the same 10 ms sequence
-as in-process; after a stall (of this machine, or of the autopilot that then sends a
-burst) the waiting samples are flown one after the other and counted late; those more
-than `max_lag_s` behind the newest are dropped and count as missed. The main thread
-wakes once per position sample (a subscription to LOCAL_POSITION_NED), not once per
-message. The hot path (one sample -> one setpoint) does no logging, sorting or
-allocation beyond the command itself. Latency is measured on the wall clock from the
-decode of the position sample (each is decoded when its turn comes) to the return of
-link.send. Observers: callables appended to `on_message` (every received message),
-`on_sample` (state, command, tracking sample, latency in us, after the setpoint left)
-and `on_status` (each vehicle HEARTBEAT) - the Zenoh relay hooks in there.
+as in-process; after a stall the waiting samples are flown one after the other and
+counted late; those more than `max_lag_s` behind the newest are dropped and count as
+missed. The main thread wakes once per position sample (a subscription to
+LOCAL_POSITION_NED), not once per message. Latency is measured on the wall clock from
+the decode of the position sample to the return of the setpoint's send. Observers:
+callables appended to `on_message` (every received message), `on_sample` (state,
+command, tracking sample, latency in us, after the setpoint left) and `on_status`
+(each vehicle HEARTBEAT): the Zenoh relay hooks in there.
 """
 
 from __future__ import annotations
 
+import collections
 import gc
 import math
 import re
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
-from typing import TextIO
+from dataclasses import dataclass, field
 
 from companion.attitude_loop import AttitudeLoop
-from companion.controllers.base import Controller, measured_airspeed
-from companion.flight_loop import (
-    DIVERGED_M,
-    FlightLoop,
-    FlightResult,
-    TrackingSample,
-    result_of,
+from companion.controllers.base import Controller
+from companion.engage import ControlTaken, EngageLimits, EngageRefused, Takeover, pre_engage_problem
+from companion.flight_loop import DIVERGED_M, FlightLoop, FlightResult, TrackingSample, result_of
+from companion.session_support import Background, StatusLine, StatusTexts, Tally
+from companion.setpoint_writers import (
+    WRITERS,
+    AttitudeWriter,
+    GuidedSettings,
+    GuidedWriter,
+    SetpointWriter,
 )
 from companion.trajectories import SegmentPath
+from mavlink_bridge import ids
+from mavlink_bridge.autopilots import (
+    AUTOPILOT_CHOICES,
+    SETPOINT_MODES,
+    AutopilotProfile,
+    autopilot_label,
+    profile_for,
+    profile_named,
+)
 from mavlink_bridge.commands import CommandResult, set_mode
 from mavlink_bridge.errors import ConfigError, FwUavError
 from mavlink_bridge.link import Link, Target
 from mavlink_bridge.messages import Message
-from mavlink_bridge.setpoints import SetpointRejected, encode_attitude, encode_guidance
+from mavlink_bridge.setpoints import SetpointRejected
 from mavlink_bridge.telemetry import TelemetryDecoder, VehicleStatus, request_streams
-from mavlink_bridge.vocabulary import AttitudeCommand, Command, GuidanceCommand, VehicleState
+from mavlink_bridge.vocabulary import Command, GuidanceCommand, VehicleState
 
-SETPOINT_MODES = ("velocity", "attitude")
+__all__ = ["SETPOINT_MODES", "CompanionSession", "ControlTaken", "EngageRefused",
+           "Interrupted", "NoHeartbeat", "SessionConfig", "SessionOutcome"]
+
 TICK_MESSAGE = "LOCAL_POSITION_NED"
 """The message that makes a new VehicleState (telemetry.TelemetryDecoder) and a step."""
 STREAMED_MESSAGES = (TICK_MESSAGE,)
 """Asked for at the control rate: position ticks the loop. ATTITUDE stays at the
-autopilot's rate (50 Hz): the course comes from the velocity, and the one reader of
-the attitude, the MPC's disturbance estimate (heading rate), filters over seconds; every
-message the companion does not need costs it ~40 us of parsing, a tenth of a sample's
-budget at speed-up 20."""
+autopilot's rate: the course comes from the velocity, and every message the companion
+does not need costs it tens of microseconds of parsing."""
 AIRSPEED_STREAMS = ("VFR_HUD",)
-"""Also at the control rate with --setpoint attitude, where the companion closes the
-airspeed -> thrust loop itself: at the autopilot's default 10 Hz a 0.1 s-old airspeed
-destabilises that loop with the tuned gains (RMSE 65 m against 0.50 m in-process); at
-100 Hz they agree within 1 %. And with a controller that reads the airspeed every
-sample (`Controller.reads_airspeed`: the shared limiter's lead bound, MPC, MFPC's
-predictor): held at 10 Hz, MFPC-L1's crosswind RMSE was 5.04 m against 4.33 m
-in-process. Otherwise (lead bound off, a law that does not read it) it stays at 10 Hz:
-every received message costs the link's I/O thread tens of microseconds."""
-GAP_FACTOR = 1.5
-"""A sample later than this many expected periods after the previous one counts missed."""
-OTHER_MODE_BEATS = 2
-"""Consecutive HEARTBEATs in another mode that end the flight: one alone may be a beat
-packed just before the mode changed and sent just after."""
+"""Also at the control rate when the airspeed is read every sample: by the attitude
+writer, which closes the airspeed -> thrust loop itself (a 0.1 s-old airspeed
+destabilises that loop), or by a controller that reads it (`Controller.reads_airspeed`)."""
 HOLD_RATE_HZ = 20.0
-"""Rate (vehicle time) of the hold setpoints before OFFBOARD; PX4 asks for >= 2 Hz."""
+"""Rate (vehicle time) of the hold setpoints while PX4's OFFBOARD is being taken."""
+TAKEOVER_GRACE_S = 0.5
+"""Wall seconds after the mode ACK within which a heartbeat in the old mode may still be
+one packed before the change."""
+COMPANION_ENDED = ("duration", "stopped", "diverged")
+"""End reasons of flights the companion ended itself: only those are handed back."""
+MODE_COMMANDS = (ids.MAV_CMD_DO_SET_MODE, ids.MAV_CMD_NAV_RETURN_TO_LAUNCH)
+GUIDED_COMMANDS = (ids.MAV_CMD_GUIDED_CHANGE_SPEED, ids.MAV_CMD_GUIDED_CHANGE_ALTITUDE,
+                   ids.MAV_CMD_GUIDED_CHANGE_HEADING)
+NOT_SENT = "NOT_SENT"
 _POLL_S = 0.05
 _MORE = re.compile(r"\(\+(\d+) more\)")
-_OFFBOARD_RETRY_S = 0.25
+_MODE_RETRY_S = 0.25
 
 
 def _arrival(msg: Message) -> float:
@@ -103,10 +120,6 @@ class NoHeartbeat(FwUavError):  # noqa: N818 - reads as the event
     """No autopilot HEARTBEAT arrived within the timeout."""
 
 
-class OffboardRefused(FwUavError):  # noqa: N818
-    """The autopilot did not accept OFFBOARD (or sent no telemetry) within the timeout."""
-
-
 class Interrupted(FwUavError):  # noqa: N818
     """stop() was called before control started."""
 
@@ -115,27 +128,35 @@ class Interrupted(FwUavError):  # noqa: N818
 class SessionConfig:
     """How the companion talks to the autopilot; times in wall seconds unless `vehicle`."""
 
-    setpoint: str = "velocity"
+    setpoint: str | None = None
+    """attitude | path | guided | velocity; None: the firmware's default."""
+    autopilot: str = "auto"
+    """auto (from the heartbeat) | px4 | ardupilot."""
     duration_s: float = 160.0
     """Flight length in vehicle time from the anchor sample."""
     timeout_s: float = 10.0
-    """Wall-clock bound of each wait: heartbeat, OFFBOARD, telemetry silence, hand-back."""
+    """Wall-clock bound of each wait: heartbeat, the mode, telemetry silence, hand-back."""
     telemetry_rate_hz: float = 100.0
-    offboard_stream_s: float = 1.2
-    """Vehicle time of setpoint stream before asking for OFFBOARD (PX4 wants > 1 s)."""
+    offboard_stream_s: float = 0.2
+    """Vehicle time of hold setpoints before asking for OFFBOARD (PX4 needs one fresh
+    setpoint; a few make a lost datagram harmless)."""
     max_lag_s: float = 0.5
-    """Waiting samples are flown in order (a burst after a stall of either machine) unless
-    they are older than the newest one by more than this (vehicle s; half of PX4's
-    default setpoint-loss timeout): those are dropped and count as missed."""
-    handback_mode: str = "AUTO_LOITER"
+    """Waiting samples are flown in order unless they are older than the newest one by
+    more than this (vehicle s): those are dropped and count as missed."""
+    handback_mode: str | None = None
+    """The mode a flight the companion ended is handed back to; None: the one it was
+    taken from."""
+    limits: EngageLimits = field(default_factory=EngageLimits)
     status_line: bool = False
     """Refresh a one-line status on stderr (the CLI sets it when stderr is a terminal)."""
     diverged_m: float = DIVERGED_M
-    """Position error that ends the flight as diverged (inf: never, for a flight that
-    does not follow its path, e.g. the step test of --identify)."""
+    """Position error that ends the flight as diverged (inf: never)."""
 
     def __post_init__(self) -> None:
-        if self.setpoint not in SETPOINT_MODES:
+        if self.autopilot not in AUTOPILOT_CHOICES:
+            raise ConfigError(f"--autopilot: {self.autopilot!r} is not one of "
+                              f"{', '.join(AUTOPILOT_CHOICES)}")
+        if self.setpoint is not None and self.setpoint not in SETPOINT_MODES:
             raise ConfigError(f"--setpoint: {self.setpoint!r} is not one of "
                               f"{', '.join(SETPOINT_MODES)}")
         for name in ("duration_s", "timeout_s", "telemetry_rate_hz"):
@@ -147,6 +168,20 @@ class SessionConfig:
         if not 0.0 <= self.offboard_stream_s <= 60.0:
             raise ConfigError(f"offboard_stream_s: must be in [0, 60], got "
                               f"{self.offboard_stream_s!r}")
+        if self.autopilot != "auto":
+            self.check_dialect(profile_named(self.autopilot))
+
+    def check_dialect(self, profile: AutopilotProfile) -> str:
+        """The setpoint mode to fly with this firmware; ConfigError naming what it does
+        not fly or a mode name it does not have."""
+        setpoint = self.setpoint or profile.default_setpoint
+        if setpoint not in profile.setpoint_modes:
+            raise ConfigError(f"--setpoint {setpoint}: {profile.label} does not fly it "
+                              f"(its setpoint modes: {', '.join(profile.setpoint_modes)})")
+        self.limits.allowed_modes(profile)
+        if self.handback_mode is not None:
+            profile.normalize_mode(self.handback_mode)
+        return setpoint
 
 
 @dataclass(frozen=True, slots=True)
@@ -155,23 +190,31 @@ class SessionOutcome:
 
     result: FlightResult
     end_reason: str
-    """duration | stopped | telemetry lost | left OFFBOARD (<mode>) | diverged"""
+    """duration | stopped | telemetry lost | diverged | control taken away: ..."""
     handback: str
-    """The hand-back command's result: ACCEPTED, DENIED, TIMEOUT, ..."""
+    """The hand-back command's result: ACCEPTED, DENIED, TIMEOUT, ... or NOT_SENT."""
     latencies_us: tuple[float, ...]
     missed_steps: int
     skipped_samples: int
     late_samples: int
     """Samples flown while a newer one was already waiting (catching up)."""
     stale_airspeed_samples: int
-    """Samples whose airspeed was unknown because VFR_HUD had stopped (older than
-    telemetry.AIRSPEED_MAX_AGE_S); a law that reads it fell back to the ground speed."""
+    """Samples whose airspeed was unknown because VFR_HUD had stopped."""
     rejected_setpoints: int
     reject_reasons: tuple[str, ...]
     anchor: VehicleState
     target: Target
     streams: dict[str, str]
     """The autopilot's answer to each stream-rate request (ACCEPTED, TIMEOUT, ...)."""
+    autopilot: str = "px4"
+    setpoint: str = "attitude"
+    engaged_from: str = ""
+    """The mode the vehicle was taken from."""
+    handback_mode: str = ""
+    """The mode asked for at the end ('' when none was)."""
+    takeover: Takeover | None = None
+    guided_commands: int = 0
+    """GUIDED_CHANGE_* commands sent (guided setpoints)."""
 
     @property
     def clean(self) -> bool:
@@ -186,32 +229,41 @@ class CompanionSession:
     """One flight of `controller` along `path` over `link` (see the module docstring)."""
 
     def __init__(self, link: Link, controller: Controller, path: SegmentPath,
-                 config: SessionConfig, attitude_loop: AttitudeLoop | None = None) -> None:
+                 config: SessionConfig, attitude_loop: AttitudeLoop | None = None,
+                 guided: GuidedSettings | None = None) -> None:
         self.link, self.controller, self.path, self.config = link, controller, path, config
-        if config.setpoint == "attitude" and attitude_loop is None:
-            attitude_loop = AttitudeLoop()
-        self.attitude_loop = attitude_loop if config.setpoint == "attitude" else None
+        self._attitude_loop, self._guided = attitude_loop, guided or GuidedSettings()
         self.decoder = TelemetryDecoder()
         self.target = Target()
+        self.profile: AutopilotProfile | None = None
+        self.writer: SetpointWriter | None = None
         self.loop: FlightLoop | None = None
         self.status: VehicleStatus | None = None
+        self.takeover: Takeover | None = None
+        self.engaged_from = ""
         self.on_message: list[Callable[[Message], None]] = []
         self.on_sample: list[SampleObserver] = []
         self.on_status: list[Callable[[VehicleStatus], None]] = []
         self._stop = threading.Event()
         self._t_rx = 0.0
-        self._other_mode_beats = 0
         self._rejected_vehicle = 0
         self._rejected_local = 0
         self._reasons: list[str] = []
-        self._texts = _StatusTexts()
-        self._offboard_seen = False
+        self._texts = StatusTexts()
+        self._recent_texts: collections.deque[tuple[float, str]] = collections.deque(maxlen=8)
+        self._foreign_mode_ack = ""
+        self._control_seen = False
+        self._status_at = self._mode_acked_at = 0.0
         self._period_s = 1.0 / config.telemetry_rate_hz
         self.stream_results: dict[str, CommandResult] = {}
 
     def stop(self) -> None:
         """End the flight at the next sample (safe from a signal handler or a thread)."""
         self._stop.set()
+
+    @property
+    def setpoint_mode(self) -> str:
+        return self.writer.name if self.writer is not None else (self.config.setpoint or "")
 
     # -- receiving -------------------------------------------------------------------
     def _poll(self, timeout_s: float) -> list[Message]:
@@ -232,8 +284,7 @@ class CompanionSession:
             if self.link.in_foreground:  # in flight: this thread reads the sockets itself
                 self.link.pump(min(left, _POLL_S))
                 continue
-            # sleep until the next position sample: one wake-up per tick, not per message;
-            # its copy in the main queue is already there when this returns
+            # sleep until the next position sample: one wake-up per tick, not per message
             if tick.get(timeout_s=min(left, _POLL_S)) is not None:
                 while tick.get() is not None:
                     pass
@@ -247,14 +298,13 @@ class CompanionSession:
                 newest, self._t_rx = state, _arrival(msg)
         return newest
 
-    def _samples(self, first: VehicleState, tally: _Tally) -> Iterator[tuple[VehicleState,
-                                                                           float]]:
-        """The samples to fly, in order, each with the perf_counter of its arrival on the
-        link: the anchor, then every new one; ends at a silence of timeout_s (or stop()).
+    def _samples(self, first: VehicleState, tally: Tally) -> Iterator[tuple[VehicleState,
+                                                                          float]]:
+        """The samples to fly, in order, each with the perf_counter of its arrival: the
+        anchor, then every new one; ends at a silence of timeout_s (or stop()).
 
         A sample flown from a backlog (counted `late`) carries the time it waited in its
-        latency; one more than max_lag_s behind the newest that arrived is dropped
-        (counted skipped).
+        latency; one more than max_lag_s behind the newest is dropped (counted skipped).
         """
         yield first, self._t_rx
         lag_ms = self.config.max_lag_s * 1000.0
@@ -284,39 +334,66 @@ class CompanionSession:
                 self._heartbeat()
             elif kind == "STATUSTEXT":
                 self._statustext(msg)
+            elif kind == "COMMAND_ACK":
+                self._ack(msg)
         return state
 
     def _heartbeat(self) -> None:
         status = self.decoder.status()
         if status is None:
             return
-        self.status = status
-        self._other_mode_beats = 0 if status.mode == "OFFBOARD" else self._other_mode_beats + 1
+        self.status, self._status_at = status, time.monotonic()
         for observe in self.on_status:
             observe(status)
 
+    def _from_vehicle(self, msg: Message) -> bool:
+        return self.decoder.system_id is None or msg.get_srcSystem() == self.decoder.system_id
+
     def _statustext(self, msg: Message) -> None:
-        if self.decoder.system_id is not None and msg.get_srcSystem() != self.decoder.system_id:
+        if not self._from_vehicle(msg):
             return
         text = self._texts.add(msg)
-        if text is not None and "rejected" in text.lower():
+        if text is None:
+            return
+        self._recent_texts.append((time.monotonic(), text))
+        if "rejected" in text.lower():
             more = _MORE.search(text)  # a rate-limited report: "... (+N more)"
             self._rejected_vehicle += 1 + (int(more.group(1)) if more else 0)
-            if len(self._reasons) < 10:
-                self._reasons.append(text)
+            self._reason(text)
+
+    def _ack(self, msg: Message) -> None:
+        """Count refused GUIDED_CHANGE_*; remember a mode change ACKed to someone else."""
+        if not self._from_vehicle(msg):
+            return
+        ours = msg.target_system in (0, self.link.source_system) and (
+            msg.target_component in (0, self.link.source_component))
+        command, result = int(msg.command), int(msg.result)
+        if command in GUIDED_COMMANDS and ours and result != ids.MAV_RESULT_ACCEPTED:
+            self._rejected_vehicle += 1
+            self._reason(f"command {command} {ids.MAV_RESULT_NAMES.get(result, result)}")
+        elif command in MODE_COMMANDS and not ours and result == ids.MAV_RESULT_ACCEPTED:
+            self._foreign_mode_ack = (f"system {msg.target_system} component "
+                                      f"{msg.target_component} (mode command {command} ACKed)")
+
+    def _reason(self, text: str) -> None:
+        if len(self._reasons) < 10:
+            self._reasons.append(text)
 
     # -- phases ----------------------------------------------------------------------
     def run(self) -> SessionOutcome:
-        """Fly the whole session; raises NoHeartbeat, OffboardRefused or Interrupted."""
+        """Fly the whole session; raises NoHeartbeat, EngageRefused, ControlTaken or
+        Interrupted before control."""
         with self.link.subscribe(TICK_MESSAGE, maxlen=256) as self._tick:
             self._wait_heartbeat()
+            self._choose_dialect()
             self._request_streams()
             # a full collection now, not in flight (~10 ms); what exists now is never
             # scanned again, so the collections in flight stay short
             gc.collect()
             gc.freeze()
             try:
-                state = self._engage_offboard()
+                self._check_vehicle()
+                state = self._engage()
                 return self._fly(state)
             finally:
                 gc.unfreeze()
@@ -333,77 +410,111 @@ class CompanionSession:
             self._newest(min(left, _POLL_S))
         self.target = Target(self.status.system_id, self.status.component_id)
 
+    def _choose_dialect(self) -> None:
+        """The firmware's profile and setpoint writer (EngageRefused if not ours)."""
+        assert self.status is not None
+        seen = profile_for(self.status.autopilot)
+        wanted = self.config.autopilot
+        if seen is None or wanted not in ("auto", seen.name):
+            says = autopilot_label(self.status.autopilot)
+            if seen is None:
+                raise EngageRefused(f"the vehicle's heartbeat says {says}: fw-companion "
+                                    "speaks PX4 and ArduPilot only")
+            raise EngageRefused(f"--autopilot {wanted}, but the vehicle's heartbeat says {says}")
+        try:
+            setpoint = self.config.check_dialect(seen)
+        except ConfigError as exc:
+            raise EngageRefused(str(exc)) from None
+        self.profile = seen
+        self.writer = self._make_writer(setpoint)
+
+    def _make_writer(self, setpoint: str) -> SetpointWriter:
+        send, clock = self.link.send, self.link.time_boot_ms
+        if setpoint == "attitude":
+            return AttitudeWriter(send, self.target, clock, self._attitude_loop)
+        if setpoint == "guided":
+            return GuidedWriter(send, self.target, clock, self._guided)
+        return WRITERS[setpoint](send, self.target, clock)
+
     def _request_streams(self) -> None:
-        fast_airspeed = self.attitude_loop is not None or self.controller.reads_airspeed
+        assert self.writer is not None
+        fast_airspeed = self.writer.needs_airspeed or self.controller.reads_airspeed
         names = STREAMED_MESSAGES + (AIRSPEED_STREAMS if fast_airspeed else ())
         rates = dict.fromkeys(names, self.config.telemetry_rate_hz)
         self.stream_results = request_streams(self.link, rates, target=self.target)
 
-    def _engage_offboard(self) -> VehicleState:
-        """Stream hold setpoints and ask for OFFBOARD until accepted; the anchor sample."""
-        cfg = self.config
+    def _check_vehicle(self) -> None:
+        """The pre-engage checks on the newest telemetry (EngageRefused on a failure)."""
+        assert self.profile is not None
+        state = self._newest(self.config.timeout_s)
+        age = time.perf_counter() - self._t_rx if state is not None else math.inf
+        problem = pre_engage_problem(self.status, state, age, self.config.limits, self.profile)
+        if problem:
+            raise EngageRefused(f"refused: {problem}")
+        assert self.status is not None
+        self.engaged_from = self.status.mode
+
+    def _engage(self) -> VehicleState:
+        """Take the control mode (see the module docstring); the anchor sample."""
+        cfg, profile, writer = self.config, self.profile, self.writer
+        assert profile is not None and writer is not None
+        allowed = {*cfg.limits.allowed_modes(profile), profile.control_mode}
         deadline = time.monotonic() + cfg.timeout_s
         first_s: float | None = None
-        request: _Background | None = None
+        request: Background | None = None
         last = "no telemetry"
         next_try = next_hold_s = 0.0
         while True:
             if self._stop.is_set():
-                raise Interrupted("stopped before OFFBOARD was accepted")
+                raise Interrupted(f"stopped before {profile.control_mode} was accepted")
             state = self._newest(max(deadline - time.monotonic(), 0.0))
             if state is None:
-                raise OffboardRefused(f"OFFBOARD not accepted within {cfg.timeout_s:g} s "
-                                      f"({last})")
+                raise EngageRefused(f"{profile.control_mode} not accepted within "
+                                    f"{cfg.timeout_s:g} s ({last})")
+            mode = self.status.mode if self.status is not None else ""
+            if mode not in allowed:
+                raise ControlTaken(f"vehicle went to {mode} while the companion was taking "
+                                   "it; nothing more commanded")
             if request is not None and request.done:
                 if request.result.accepted:
+                    self._mode_acked_at = time.monotonic()
                     return self._newest(cfg.timeout_s) or state
                 last, request = f"last answer {request.result.name}", None
-                next_try = time.monotonic() + _OFFBOARD_RETRY_S
-            if state.time_s >= next_hold_s:  # a hold stream at HOLD_RATE_HZ suffices
-                self._send(self._hold(state))
+                next_try = time.monotonic() + _MODE_RETRY_S
+            if profile.setpoints_before_mode and state.time_s >= next_hold_s:
+                self._guarded(writer.hold, state)
                 next_hold_s = state.time_s + 1.0 / HOLD_RATE_HZ - 1e-6
             first_s = state.time_s if first_s is None else first_s
-            streamed = state.time_s - first_s >= cfg.offboard_stream_s
+            streamed = (not profile.setpoints_before_mode
+                        or state.time_s - first_s >= cfg.offboard_stream_s)
             if request is None and streamed and time.monotonic() >= next_try:
-                armed = self.status.armed if self.status is not None else True
-                request = _Background(lambda a=armed: set_mode(
-                    self.link, self.target, "OFFBOARD", armed=a))
+                request = Background(lambda: self._set_mode(profile.control_mode))
 
-    def _hold(self, state: VehicleState) -> Command:
-        """Keep doing what the vehicle does: its course, airspeed, altitude (or attitude)."""
-        if self.attitude_loop is not None:
-            return AttitudeCommand(state.roll_rad, state.pitch_rad, state.yaw_rad,
-                                   self.attitude_loop.gains.trim_thrust)
-        return GuidanceCommand(measured_airspeed(state), state.course_rad, state.altitude_m)
+    def _set_mode(self, mode: str, **options: float) -> CommandResult:
+        armed = self.status.armed if self.status is not None else False
+        assert self.profile is not None
+        return set_mode(self.link, self.target, mode, armed=armed, profile=self.profile,
+                        **options)  # type: ignore[arg-type]
 
-    def _send(self, command: Command) -> bool:
-        """Encode and send; a command the encoder refuses is counted, never sent."""
+    def _guarded(self, write: Callable[..., None], *args: object) -> None:
+        """Run a writer; a command its encoder refuses is counted, never sent."""
         try:
-            if type(command) is GuidanceCommand:
-                msg = encode_guidance(command, self.target, time_boot_ms=self.link.time_boot_ms())
-            else:
-                msg = encode_attitude(command, self.target,  # type: ignore[arg-type]
-                                      time_boot_ms=self.link.time_boot_ms())
+            write(*args)
         except SetpointRejected as exc:
             self._rejected_local += 1
-            if len(self._reasons) < 10:
-                self._reasons.append(f"not sent: {exc.reason}")
-            return False
-        self.link.send(msg)
-        return True
+            self._reason(f"not sent: {exc.reason}")
 
     def _fly(self, anchor: VehicleState) -> SessionOutcome:
-        cfg = self.config
+        cfg, writer = self.config, self.writer
+        assert writer is not None and self.profile is not None
         path = self.path.anchored(anchor.north_m, anchor.east_m, anchor.course_rad,
                                   anchor.time_s)
         loop = self.loop = FlightLoop(self.controller, path, diverged_m=cfg.diverged_m)
-        if self.attitude_loop is not None:
-            self.attitude_loop.reset()
-        self._offboard_seen = False
-        tally = _Tally(anchor.time_s, self._period_s)
-        status = _StatusLine(cfg.status_line)
+        writer.reset()
+        self._control_seen = False
+        tally = Tally(anchor.time_s, self._period_s)
+        status = StatusLine(cfg.status_line)
         end_s = anchor.time_s + cfg.duration_s - 0.5 * self._period_s
-        reason = ""
         t_wall0 = time.perf_counter()
         with self.link.foreground():
             reason = self._fly_samples(loop, anchor, tally, status, end_s)
@@ -412,155 +523,82 @@ class CompanionSession:
         if reason == "duration":
             tally.end(anchor.time_s + cfg.duration_s)
         sim_s = tally.last_s + self._period_s - anchor.time_s  # the time the steps flew
-        handback = self._hand_back()
+        handback_mode = ""
+        handback = NOT_SENT
+        if reason in COMPANION_ENDED:
+            handback_mode = self.profile.normalize_mode(cfg.handback_mode or self.engaged_from)
+            handback = self._hand_back(handback_mode)
+        elif self.takeover is not None:
+            reason = self.takeover.line()
         return SessionOutcome(
             result_of(loop, wall_s, sim_s), reason, handback, tuple(tally.latencies_us),
             tally.missed, tally.skipped, tally.late, self.decoder.stale_airspeed,
             self._rejected_vehicle + self._rejected_local,
             tuple(self._reasons), anchor, self.target,
-            {n: r.name for n, r in self.stream_results.items()})
+            {n: r.name for n, r in self.stream_results.items()},
+            autopilot=self.profile.name, setpoint=writer.name,
+            engaged_from=self.engaged_from, handback_mode=handback_mode,
+            takeover=self.takeover, guided_commands=getattr(writer, "sent", 0))
 
-    def _fly_samples(self, loop: FlightLoop, anchor: VehicleState, tally: _Tally,
-                     status: _StatusLine, end_s: float) -> str:
+    def _fly_samples(self, loop: FlightLoop, anchor: VehicleState, tally: Tally,
+                     status: StatusLine, end_s: float) -> str:
         """Step on every sample until the end; why it ended."""
         for state, t_rx in self._samples(anchor, tally):
             if state.time_s >= end_s:
                 return "duration"
-            self._step(loop, state, t_rx, tally)
-            status.show(state.time_s - anchor.time_s, loop.last, tally)
-            reason = self._why_stop(loop)
+            reason = self._why_stop(loop, state)
             if reason:
                 return reason
+            self._step(loop, state, t_rx, tally)
+            status.show(state.time_s - anchor.time_s, loop.last, tally)
+            if loop.diverged:
+                return "diverged"
         return "stopped" if self._stop.is_set() else "telemetry lost"
 
     def _step(self, loop: FlightLoop, state: VehicleState, t_rx: float,
-              tally: _Tally) -> None:
-        """The hot path: sample -> controller (-> attitude loop) -> setpoint out."""
-        command = loop.command_for(state)
-        attitude = self.attitude_loop
-        out = attitude.update(state, command) if attitude is not None else command
-        self._send(out)
+              tally: Tally) -> None:
+        """The hot path: sample -> controller -> the dialect's setpoint out."""
+        command: GuidanceCommand = loop.command_for(state)  # type: ignore[assignment]
+        try:
+            self.writer.write(state, command)  # type: ignore[union-attr]
+        except SetpointRejected as exc:
+            self._rejected_local += 1
+            self._reason(f"not sent: {exc.reason}")
         latency_us = (time.perf_counter() - t_rx) * 1e6
         loop.score_pending()
         tally.add(state.time_s, latency_us)
         for observe in self.on_sample:
-            observe(state, out, loop.last, latency_us)  # type: ignore[arg-type]
+            observe(state, command, loop.last, latency_us)  # type: ignore[arg-type]
 
-    def _why_stop(self, loop: FlightLoop) -> str:
-        """Why the flight must end after this sample ('' to go on)."""
+    def _why_stop(self, loop: FlightLoop, state: VehicleState) -> str:
+        """Why the flight must end before this sample is flown ('' to go on)."""
         if self._stop.is_set():
             return "stopped"
         if loop.diverged:
             return "diverged"
-        status = self.status
-        if status is not None:
-            if status.mode == "OFFBOARD":
-                self._offboard_seen = True
-            elif self._offboard_seen and self._other_mode_beats >= OTHER_MODE_BEATS:
-                return f"left OFFBOARD ({status.mode})"
+        status, control = self.status, self.profile.control_mode  # type: ignore[union-attr]
+        if status is None:
+            return ""
+        if status.mode == control:
+            self._control_seen = True
+            return ""
+        if self._control_seen or self._status_at > self._mode_acked_at + TAKEOVER_GRACE_S:
+            now = time.monotonic()
+            texts = [t for at, t in self._recent_texts if now - at <= 5.0]
+            self.takeover = Takeover(status.mode, state.time_s,
+                                     self._foreign_mode_ack or "the autopilot or its pilot",
+                                     texts)
+            return "control taken away"
         return ""
 
-    def _hand_back(self) -> str:
+    def _hand_back(self, mode: str) -> str:
         """Ask for the hand-back mode until accepted or the timeout; the last answer."""
         deadline = time.monotonic() + self.config.timeout_s
         result = "TIMEOUT"
         while time.monotonic() < deadline:
-            armed = self.status.armed if self.status is not None else True
-            answer = set_mode(self.link, self.target, self.config.handback_mode, armed=armed,
-                              attempts=3, ack_timeout_s=0.3)
+            answer = self._set_mode(mode, attempts=3, ack_timeout_s=0.3)
             result = answer.name
             if answer.accepted:
                 break
             time.sleep(0.1)
         return result
-
-
-class _Tally:
-    """Latencies and missed sample periods of one flight: appends and adds, no more."""
-
-    def __init__(self, anchor_s: float, period_s: float) -> None:
-        self.period_s = period_s
-        self.last_s = anchor_s - period_s
-        self.latencies_us: list[float] = []
-        self.last_latency_us = 0.0
-        self.missed = self.skipped = self.late = 0
-
-    def add(self, time_s: float, latency_us: float) -> None:
-        """One stepped sample."""
-        self.latencies_us.append(latency_us)
-        self.last_latency_us = latency_us
-        gap = time_s - self.last_s
-        if gap > GAP_FACTOR * self.period_s:
-            self.missed += max(1, round(gap / self.period_s) - 1)
-        self.last_s = time_s
-
-    def end(self, end_s: float) -> None:
-        """Periods between the last stepped sample and the end of the flight were missed."""
-        self.missed += max(0, round((end_s - self.last_s) / self.period_s) - 1)
-
-
-class _Background:
-    """A blocking call on a daemon thread; `done` and `result` when it returns."""
-
-    def __init__(self, call: Callable[[], CommandResult]) -> None:
-        self.result = CommandResult(0, None, 0, 0.0)
-        self._call = call
-        self._thread = threading.Thread(target=self._run, name="companion-command", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        self.result = self._call()
-
-    @property
-    def done(self) -> bool:
-        return not self._thread.is_alive()
-
-
-class _StatusTexts:
-    """Reassembles STATUSTEXT chunks (MAVLink 2: same `id`, 50 characters each)."""
-
-    CHUNK = 50
-
-    def __init__(self) -> None:
-        self._parts: dict[int, list[str]] = {}
-
-    def add(self, msg: Message) -> str | None:
-        """The whole text once its last chunk is in (at once for an unchunked one)."""
-        text = str(msg.text).split("\x00", 1)[0]
-        chunk_id = int(getattr(msg, "id", 0) or 0)
-        if chunk_id == 0:
-            return text
-        if len(self._parts) > 16 and chunk_id not in self._parts:
-            self._parts.pop(next(iter(self._parts)))
-        parts = self._parts.setdefault(chunk_id, [])
-        parts.append(text)
-        if len(text) < self.CHUNK:
-            return "".join(self._parts.pop(chunk_id))
-        return None
-
-
-class _StatusLine:
-    """A '\\r'-refreshed line on stderr at most 4 times a second (if enabled)."""
-
-    def __init__(self, enabled: bool, stream: TextIO | None = None) -> None:
-        self.enabled, self._err = enabled, stream if stream is not None else sys.stderr
-        self._next = 0.0
-        self._shown = False
-
-    def show(self, t_s: float, sample: TrackingSample | None, tally: _Tally) -> None:
-        if not self.enabled:
-            return
-        now = time.monotonic()
-        if now < self._next or sample is None:
-            return
-        self._next = now + 0.25
-        self._shown = True
-        self._err.write(f"\r t {t_s:7.1f} s  error {sample.error_m:7.2f} m  cross-track "
-                        f"{sample.xtrack_m:6.2f} m  latency {tally.last_latency_us:6.0f} us  "
-                        f"missed {tally.missed}  ")
-        self._err.flush()
-
-    def close(self) -> None:
-        if self._shown:
-            self._err.write("\n")
-            self._err.flush()

@@ -1,7 +1,8 @@
 """fw-companion's flight report: the JSON file, and the summary printed at the end.
 
 Keys of the JSON (NaN is written as null):
-    controller, trajectory, setpoint   what flew (registry name, trajectory, mode)
+    controller, trajectory, setpoint   what flew (registry name, trajectory, setpoint mode)
+    autopilot                          px4 | ardupilot (the dialect flown)
     sim_s                              vehicle time flown from the anchor sample to one
                                        period after the last sample stepped (s)
     rmse_m, xtrack_rmse_m, max_err_m   flight-loop scores (companion.flight_loop)
@@ -18,7 +19,11 @@ was catching up), stale_airspeed_samples (samples whose airspeed was unknown: VF
 older than 1 s; laws that read it flew on the ground speed), reject_reasons, anchor
 (the vehicle state the trajectory started from), target (system, component), streams
 (the answer to each stream-rate request), identified (--identify: the fitted lags
-tau_airspeed_s and tau_course_s, else null).
+tau_airspeed_s and tau_course_s, else null), engaged_from (the mode the vehicle was taken
+from), handback_mode (the mode asked for at the end, '' when none was: control taken
+away or telemetry lost), takeover (null, or what the companion saw when someone else
+changed the mode: mode, vehicle_time_s, by, statustext), guided_commands (GUIDED_CHANGE_*
+sent).
 """
 
 from __future__ import annotations
@@ -75,6 +80,11 @@ class FlightReport:
     anchor: dict[str, float]
     target: tuple[int, int]
     streams: dict[str, str]
+    autopilot: str = "px4"
+    engaged_from: str = ""
+    handback_mode: str = ""
+    takeover: dict[str, object] | None = None
+    guided_commands: int = 0
     identified: dict[str, float] | None = None
     """--identify: the fitted lags (tau_airspeed_s, tau_course_s)."""
 
@@ -90,7 +100,7 @@ class FlightReport:
             f"cross-track RMSE {self.xtrack_rmse_m:.3f} m, max error {self.max_err_m:.3f} m\n"
         ) if scored else ""
         return (
-            f"{what} ({self.setpoint} setpoints): "
+            f"{what} ({self.autopilot} {self.setpoint} setpoints): "
             f"{self.sim_s:.1f} s of vehicle time in {self.wall_s:.1f} s, ended: "
             f"{self.end_reason}, hand-back {self.handback}\n"
             f"{scores}"
@@ -100,7 +110,7 @@ class FlightReport:
 
 
 def build_report(outcome: SessionOutcome, controller: str, trajectory: str,
-                 setpoint: str, identified: IdentifiedLags | None = None) -> FlightReport:
+                 identified: IdentifiedLags | None = None) -> FlightReport:
     r = outcome.result
     lat_median, lat_p99 = median_p99(outcome.latencies_us)
     a = outcome.anchor
@@ -109,7 +119,7 @@ def build_report(outcome: SessionOutcome, controller: str, trajectory: str,
               "groundspeed_mps": a.groundspeed_mps, "airspeed_mps": a.airspeed_mps,
               "roll_rad": a.roll_rad, "pitch_rad": a.pitch_rad, "yaw_rad": a.yaw_rad}
     return FlightReport(
-        controller=controller, trajectory=trajectory, setpoint=setpoint, sim_s=r.sim_s,
+        controller=controller, trajectory=trajectory, setpoint=outcome.setpoint, sim_s=r.sim_s,
         rmse_m=r.rmse_m, xtrack_rmse_m=r.xtrack_rmse_m, max_err_m=r.max_err_m,
         latency_us_median=lat_median, latency_us_p99=lat_p99, steps=r.steps,
         missed_steps=outcome.missed_steps, rejected_setpoints=outcome.rejected_setpoints,
@@ -120,7 +130,10 @@ def build_report(outcome: SessionOutcome, controller: str, trajectory: str,
         stale_airspeed_samples=outcome.stale_airspeed_samples,
         reject_reasons=outcome.reject_reasons, anchor=anchor,
         target=(outcome.target.system_id, outcome.target.component_id),
-        streams=dict(outcome.streams),
+        streams=dict(outcome.streams), autopilot=outcome.autopilot,
+        engaged_from=outcome.engaged_from, handback_mode=outcome.handback_mode,
+        takeover=None if outcome.takeover is None else outcome.takeover.as_dict(),
+        guided_commands=outcome.guided_commands,
         identified=None if identified is None else {
             "tau_airspeed_s": identified.tau_airspeed_s,
             "tau_course_s": identified.tau_course_s})

@@ -46,8 +46,15 @@ class Script:
 
     rate_hz: float = 100.0
     speedup: float = 20.0
-    offboard_stream_s: float = 1.0
-    """Setpoint stream needed before OFFBOARD is accepted (measured in vehicle time)."""
+    offboard_stream_s: float = 0.0
+    """Setpoint stream needed before OFFBOARD is accepted (vehicle time; PX4's code: one
+    fresh setpoint suffices)."""
+    armed: bool = True
+    start_mode: str = "AUTO_LOITER"
+    altitude_m: float = 120.0
+    autopilot: int = ids.MAV_AUTOPILOT_PX4
+    send_position: bool = True
+    """False: HEARTBEAT and ATTITUDE only, no LOCAL_POSITION_NED before OFFBOARD."""
     refuse_offboard: bool = False
     reject_setpoints: int = 0
     """Reject this many setpoints once in OFFBOARD, each with a STATUSTEXT."""
@@ -74,11 +81,11 @@ class ScriptedAutopilot:
     def __init__(self, companion_port: int, script: Script | None = None) -> None:
         self.script = script or Script()
         self.record = Record()
-        self.mode = "AUTO_LOITER"
+        self.mode = self.script.start_mode
         self.link = Link.open(f"udpout:127.0.0.1:{companion_port}", source_system=1,
                               source_component=1, heartbeat=self._heartbeat())
         self.t = 0.0
-        self.n, self.e, self.alt = 0.0, 0.0, 120.0
+        self.n, self.e, self.alt = 0.0, 0.0, self.script.altitude_m
         self.vn, self.ve = 25.0, 0.0
         self._stream_since: float | None = None
         self._stop = threading.Event()
@@ -86,8 +93,8 @@ class ScriptedAutopilot:
         self._thread.start()
 
     def _heartbeat(self) -> HeartbeatSpec:
-        hb = px4.vehicle_heartbeat(self.mode, True)
-        return HeartbeatSpec(hb.mav_type, hb.autopilot, hb.base_mode, hb.custom_mode,
+        hb = px4.vehicle_heartbeat(self.mode, self.script.armed)
+        return HeartbeatSpec(hb.mav_type, self.script.autopilot, hb.base_mode, hb.custom_mode,
                              hb.system_status, period_s=0.05)
 
     def _set_mode(self, mode: str) -> None:
@@ -128,6 +135,8 @@ class ScriptedAutopilot:
 
     def _sends_now(self) -> bool:
         s, t0 = self.script, self.record.offboard_at_s
+        if not s.send_position and t0 is None:
+            return False
         if s.silent_after_offboard_s is not None and t0 is not None and (
                 self.t - t0 >= s.silent_after_offboard_s):
             return False

@@ -47,7 +47,7 @@ def autopilot(request):
 def _fly(port: int, tmp_path, *args: str) -> tuple[int, dict, str]:
     report = tmp_path / "report.json"
     r = run_companion("--connect", f"udpin:127.0.0.1:{port}", "--report", str(report),
-                      "--timeout", "3", *args)
+                      "--timeout", "3", "--setpoint", "velocity", *args)
     data = json.loads(report.read_text()) if report.exists() else {}
     return r.returncode, data, r.stderr
 
@@ -58,7 +58,7 @@ def test_flight_retries_offboard_then_flies_and_hands_back(autopilot, tmp_path) 
     rc, rep, err = _fly(port, tmp_path, "--duration", "10")
     assert rc == 0, err
     assert set(rep) >= REQUIRED_KEYS
-    # asked at 1.2 s of stream, refused (the double wants 2 s), asked again, accepted
+    # asked after 0.2 s of stream, refused (the double wants 2 s), asked again, accepted
     modes = ap.record.mode_requests
     assert modes.count("OFFBOARD") >= 2 and modes[-1] == "AUTO_LOITER", modes
     assert rep["end_reason"] == "duration" and rep["handback"] == "ACCEPTED"
@@ -137,26 +137,36 @@ def test_lost_position_samples_count_as_missed_steps(autopilot, tmp_path) -> Non
 
 
 @pytest.mark.parametrize("autopilot", [Script(silent_after_offboard_s=3.0)], indirect=True)
-def test_telemetry_loss_ends_the_flight_with_exit_5(autopilot, tmp_path) -> None:
-    _, port = autopilot
+def test_telemetry_loss_ends_the_flight_with_exit_3_commanding_nothing(autopilot,
+                                                                     tmp_path) -> None:
+    """Blind, the companion commands no mode: the autopilot's own loss failsafe acts."""
+    ap, port = autopilot
     t0 = time.monotonic()
     rc, rep, err = _fly(port, tmp_path, "--duration", "100")
-    assert rc == cli.EXIT_CUT_SHORT, err
+    assert rc == cli.EXIT_NO_VEHICLE, err
     assert rep["end_reason"] == "telemetry lost"
+    assert rep["handback"] == "NOT_SENT" and rep["handback_mode"] == ""
+    assert ap.record.mode_requests[-1] == "OFFBOARD"
     # from the anchor (just after the switch) to the last sample before the silence
     assert 2.5 < rep["sim_s"] <= 3.0 + 1e-9
     assert time.monotonic() - t0 < 15.0  # --timeout 3 bounds the silence and the hand-back
 
 
 @pytest.mark.parametrize("autopilot", [Script(loiter_after_offboard_s=3.0)], indirect=True)
-def test_vehicle_leaving_offboard_ends_the_flight_with_exit_5(autopilot, tmp_path) -> None:
-    _, port = autopilot
+def test_vehicle_leaving_offboard_is_control_taken_away_exit_5(autopilot, tmp_path) -> None:
+    """The double falls back to AUTO_LOITER by itself: the companion stops at the first
+    heartbeat in that mode, sends nothing more and commands no mode."""
+    ap, port = autopilot
     rc, rep, err = _fly(port, tmp_path, "--duration", "100")
-    assert rc == cli.EXIT_CUT_SHORT, err
-    assert rep["end_reason"] == "left OFFBOARD (AUTO_LOITER)"
-    # from the anchor (a step or two after the switch) to the second AUTO_LOITER beat
-    # (the double beats every 50 ms wall = 1 s of vehicle time; more on a busy machine)
-    assert 2.85 <= rep["sim_s"] < 8.0
+    assert rc == cli.EXIT_TAKEN_AWAY, err
+    assert rep["end_reason"].startswith("control taken away: vehicle went to AUTO_LOITER")
+    assert rep["takeover"]["mode"] == "AUTO_LOITER"
+    assert rep["handback"] == "NOT_SENT"
+    assert ap.record.mode_requests == ["OFFBOARD"]  # no hand-back, nothing after
+    # from the anchor (shortly after the switch at 0 s) to the double's fallback at 3 s,
+    # whose heartbeat is sent at once: the next beat would come 1 s of vehicle time later
+    assert 2.0 <= rep["sim_s"] < 3.9
+    assert "control taken away" in err
 
 
 @pytest.mark.parametrize("autopilot", [Script(refuse_offboard=True)], indirect=True)
@@ -165,7 +175,7 @@ def test_offboard_refused_exits_4_within_the_timeout(autopilot, tmp_path) -> Non
     t0 = time.monotonic()
     rc, rep, err = _fly(port, tmp_path, "--duration", "10")
     elapsed = time.monotonic() - t0
-    assert rc == cli.EXIT_NO_OFFBOARD
+    assert rc == cli.EXIT_REFUSED
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "OFFBOARD not accepted within 3 s" in lines[0], err
     assert "TEMPORARILY_REJECTED" in lines[0]
@@ -177,7 +187,7 @@ def test_sigterm_ends_the_flight_hands_back_and_reports(autopilot, tmp_path) -> 
     ap, port = autopilot
     report = tmp_path / "r.json"
     proc = start_companion("--connect", f"udpin:127.0.0.1:{port}", "--duration", "1000",
-                           "--report", str(report), "--timeout", "3")
+                           "--report", str(report), "--timeout", "3", "--setpoint", "velocity")
     try:
         deadline = time.monotonic() + 20.0
         while time.monotonic() < deadline:
@@ -202,7 +212,7 @@ def test_no_heartbeat_exits_3_after_the_timeout() -> None:
     t0 = time.monotonic()
     r = run_companion("--connect", f"udpin:127.0.0.1:{port}", "--timeout", "1")
     elapsed = time.monotonic() - t0
-    assert r.returncode == cli.EXIT_NO_HEARTBEAT
+    assert r.returncode == cli.EXIT_NO_VEHICLE
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "no autopilot heartbeat" in lines[0] and "1 s" in lines[0]
     assert 1.0 <= elapsed < 6.0
@@ -221,6 +231,12 @@ def test_bad_connection_string_exits_2_naming_it() -> None:
     (["--controller", "nope"], "--controller"),
     (["--trajectory", "nope.toml"], "--trajectory"),
     (["--setpoint", "thrust"], "--setpoint"),
+    (["--autopilot", "px4", "--setpoint", "guided"], "PX4 does not fly it"),
+    (["--autopilot", "ardupilot", "--setpoint", "path"], "ArduPlane does not fly it"),
+    (["--autopilot", "px4", "--from-modes", "POSCTL,NOPE"], "unknown PX4 mode 'NOPE'"),
+    (["--autopilot", "px4", "--from-modes", "OFFBOARD"], "the companion's own mode"),
+    (["--autopilot", "ardupilot", "--handback-mode", "AUTO_LOITER"], "ArduPlane mode"),
+    (["--autopilot", "chibios"], "--autopilot"),
     (["--duration", "-1"], "--duration"),
     (["--timeout", "nan"], "--timeout"),
     (["--sysid", "300"], "--sysid"),
@@ -245,3 +261,38 @@ def test_bad_options_exit_2_with_one_line(tmp_path, capsys, args: list[str],
     assert exc.value.code == cli.EXIT_USAGE
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], lines
+
+
+@pytest.mark.parametrize(("script", "needle"), [
+    (Script(armed=False), "vehicle is not armed"),
+    (Script(altitude_m=4.0), "altitude 4.0 m above home is below --min-altitude 10 m"),
+    (Script(send_position=False), "no fresh position telemetry"),
+    (Script(start_mode="POSCTL"), "vehicle is in POSCTL; the companion takes over only "
+                                  "from AUTO_LOITER"),
+    (Script(autopilot=ids.MAV_AUTOPILOT_GENERIC),
+     "heartbeat says MAV_AUTOPILOT_GENERIC (0): fw-companion speaks PX4 and ArduPilot"),
+], ids=["disarmed", "low", "no-position", "pilot-mode", "other-firmware"])
+def test_pre_engage_checks_refuse_with_exit_4_commanding_nothing(tmp_path, script: Script,
+                                                                 needle: str) -> None:
+    port = free_port()
+    ap = ScriptedAutopilot(port, script)
+    try:
+        rc, rep, err = _fly(port, tmp_path, "--duration", "5")
+    finally:
+        ap.stop()
+    assert rc == cli.EXIT_REFUSED, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], err
+    assert rep == {} and ap.record.mode_requests == [] and ap.record.setpoints == 0
+
+
+def test_from_modes_lets_the_operator_allow_another_mode(tmp_path) -> None:
+    port = free_port()
+    ap = ScriptedAutopilot(port, Script(start_mode="AUTO_RTL"))
+    try:
+        rc, rep, err = _fly(port, tmp_path, "--duration", "2", "--from-modes", "RTL,LOITER")
+    finally:
+        ap.stop()
+    assert rc == 0, err
+    assert rep["engaged_from"] == "AUTO_RTL" and rep["handback_mode"] == "AUTO_RTL"
+    assert ap.record.mode_requests == ["OFFBOARD", "AUTO_RTL"]  # back where it was

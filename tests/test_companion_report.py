@@ -9,8 +9,11 @@ import math
 import pytest
 
 from companion.flight_loop import FlightResult, TrackingSample
-from companion.mavlink_session import SessionOutcome, _StatusLine, _StatusTexts, _Tally
+from companion.mavlink_session import SessionOutcome
 from companion.report import build_report, check_writable, median_p99, write_report
+from companion.session_support import StatusLine as _StatusLine
+from companion.session_support import StatusTexts as _StatusTexts
+from companion.session_support import Tally as _Tally
 from mavlink_bridge import ids
 from mavlink_bridge.errors import ConfigError
 from mavlink_bridge.link import Target
@@ -41,7 +44,7 @@ def test_median_and_p99_known_answers() -> None:
 
 
 def test_report_json_has_the_documented_keys_and_no_nan(tmp_path) -> None:
-    rep = build_report(_outcome((300.0, 310.0, 2500.0)), "mfpc-l1", "circle", "velocity")
+    rep = build_report(_outcome((300.0, 310.0, 2500.0)), "mfpc-l1", "circle")
     path = tmp_path / "r.json"
     write_report(rep, path)
     data = json.loads(path.read_text())  # strict JSON: NaN would not parse with allow_nan off
