@@ -48,7 +48,8 @@ def test_demo_with_three_vehicles(tmp_path) -> None:
         report = json.loads((run_dir / f"report-{sysid}.json").read_text())
         assert report["steps"] > 1200 and report["rmse_m"] < 5.0
         assert (run_dir / f"flight-{sysid}.tlog").stat().st_size > 10_000
-        assert f"vehicle {sysid}: RMSE" in out
+        assert report["autopilot"] == "px4" and report["setpoint"] == "attitude"
+        assert f"vehicle {sysid} (px4, attitude setpoints): RMSE" in out
     # the same job in-process (24 s from Table II: the start's catch-up, 1.25 m)
     in_process = json.loads((run_dir / "in_process.json").read_text())
     assert in_process["steps"] == 2400 and 0.5 < in_process["rmse_m"] < 3.0

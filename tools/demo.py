@@ -2,14 +2,18 @@
 
     fw-demo [--speedup N] [--trajectory T] [--controller C] [--wind SPEC]
             [--duration S] [--vehicles K] [--runs DIR] [--zenoh-port P]
+            [--autopilot px4|ardupilot] [--setpoint MODE]
 
 Starts a Zenoh router, then per vehicle i (sysid i + 1) fw-sim --instance i and an
 fw-companion on its offboard port (14540 + i), and one fw-monitor showing every
-vehicle live. At the end it prints each companion's summary beside the paper's figure,
-and under them the same controller, path, wind and duration flown in-process through
-the same flight loop (fw-reproduce's flight from Table II, about a second; the MAVLink
-flights start wherever the vehicle is when the companion takes over, so the two differ
-by that start as well as by the link). It leaves runs/<timestamp>/:
+vehicle live. The emulator plays PX4 by default and the companion flies it with
+attitude setpoints (the dialect a real PX4 fixed-wing flies); --autopilot ardupilot
+makes it an ArduPlane flown with GUIDED commands. At the end it prints each companion's
+summary beside the paper's figure, and under them the same controller, path, wind and
+duration flown in-process through the same flight loop (fw-reproduce's flight from
+Table II, about a second; the MAVLink flights start wherever the vehicle is when the
+companion takes over, so the two differ by that start as well as by the link). It
+leaves runs/<timestamp>/:
 report.json, flight.tlog, monitor.csv, track.png, in_process.json (with several
 vehicles, report-<sysid>.json and flight-<sysid>.tlog). Ctrl-C stops every process it
 started.
@@ -30,6 +34,7 @@ import time
 from collections.abc import Iterator, Sequence
 
 from companion.trajectories import load_trajectory
+from mavlink_bridge.autopilots import SETPOINT_MODES
 from mavlink_bridge.errors import FwUavError
 from tools.reproduce import PAPER_RMSE_M, fly
 
@@ -47,7 +52,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vehicles", type=int, default=1, metavar="K", help="1..9 vehicles")
     p.add_argument("--runs", default="runs", metavar="DIR", help="where run folders go")
     p.add_argument("--zenoh-port", type=int, default=7447, help="router port (default 7447)")
-    p.add_argument("--setpoint", choices=("velocity", "attitude"), default="velocity")
+    p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
+                   help="the emulator's personality, and so the companion's dialect "
+                        "(default px4)")
+    p.add_argument("--setpoint", choices=SETPOINT_MODES, default=None,
+                   help="the companion's setpoint mode (default: the firmware's, attitude "
+                        "on PX4, guided on ArduPlane; velocity also turns on fw-sim's "
+                        "--guidance-extension)")
     return p
 
 
@@ -112,14 +123,17 @@ def run(args: argparse.Namespace) -> int:
         companions = []
         for i in range(args.vehicles):
             sysid = i + 1
+            extension = ["--guidance-extension"] if args.setpoint == "velocity" else []
             procs.start(f"fw-sim {sysid}", [
                 *_bin("fw-sim"), "--instance", str(i), "--speedup", f"{args.speedup:g}",
-                "--wind", args.wind], stdout=subprocess.DEVNULL)
+                "--wind", args.wind, "--autopilot", args.autopilot, *extension],
+                stdout=subprocess.DEVNULL)
+            setpoint = [] if args.setpoint is None else ["--setpoint", args.setpoint]
             companions.append((sysid, procs.start(f"fw-companion {sysid}", [
                 *_bin("fw-companion"), "--connect", f"udpin:127.0.0.1:{COMPANION_PORT + i}",
                 "--sysid", str(sysid), "--controller", args.controller,
                 "--trajectory", args.trajectory,
-                "--setpoint", args.setpoint, "--duration", f"{args.duration:g}",
+                "--autopilot", args.autopilot, *setpoint, "--duration", f"{args.duration:g}",
                 "--report", _file(run_dir, "report", ".json", sysid, args.vehicles),
                 "--tlog", _file(run_dir, "flight", ".tlog", sysid, args.vehicles),
                 *zenoh_client], stdout=subprocess.DEVNULL)))
@@ -155,7 +169,8 @@ def summarise(run_dir: pathlib.Path, args: argparse.Namespace) -> int:
             status = 1
             continue
         r = json.loads(path.read_text())
-        print(f"  vehicle {sysid}: RMSE {r['rmse_m']:.4f} m{beside}, after 20 s "
+        print(f"  vehicle {sysid} ({r['autopilot']}, {r['setpoint']} setpoints): RMSE "
+              f"{r['rmse_m']:.4f} m{beside}, after 20 s "
               f"{r['rmse_settled_m']:.4f} m, cross-track {r['xtrack_rmse_m']:.4f} m, max "
               f"{r['max_err_m']:.3f} m, latency p99 {r['latency_us_p99']:.0f} us, missed "
               f"steps {r['missed_steps']}")
