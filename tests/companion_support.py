@@ -236,15 +236,17 @@ def stop_process(proc: subprocess.Popen[str]) -> None:
 
 def start_fw_sim(companion_port: int, speedup: float = 20.0, *extra: str,
                  cpu: int | None = None) -> subprocess.Popen[str]:
-    """fw-sim sending to udpout 127.0.0.1:companion_port, on a free TCP port (and on
-    core `cpu` only, if given)."""
+    """fw-sim sending to udpout 127.0.0.1:companion_port, on a free TCP port (its number
+    in the returned process's `tcp_port`), and on core `cpu` only, if given."""
     tcp = free_port(socket.SOCK_STREAM)
     args = ["--out", f"udpout:127.0.0.1:{companion_port}", "--tcp", f"127.0.0.1:{tcp}",
             "--speedup", f"{speedup:g}", *extra]
     pin = "" if cpu is None else f"os.sched_setaffinity(0, {{{cpu}}}); "
     code = f"import os, sys; {pin}from sim_vehicle.cli import main; sys.exit(main({args!r}))"
-    return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
+    proc.tcp_port = tcp  # type: ignore[attr-defined]
+    return proc
 
 
 def stop_gently(proc: subprocess.Popen[str]) -> tuple[str, str]:

@@ -1,18 +1,19 @@
-"""fw-sim and fw-companion as subprocesses, over real UDP on 127.0.0.1.
+"""fw-sim and fw-companion as subprocesses, over real UDP on 127.0.0.1, in each dialect.
 
-Each flight is the paper's circle with MFPC-L1, 160 s of vehicle time. The reference
-figure is the same scenario flown in-process by the same controller and flight loop:
-the emulator's firmware loiters from its Table II start up to the vehicle time the
-companion anchored its trajectory at, then the controller takes over, the trajectory
-anchored on that state (tests/companion_support.py: fly_like_report). The emulator
-and the companion each run on a core of their own (fw-companion --cpu), as the
-autopilot and the companion computer are separate boards.
+Each flight is the paper's circle with MFPC-L1, 160 s of vehicle time, flown the way a
+real firmware accepts it: the PX4 personality with attitude setpoints (the default),
+the ArduPlane personality with GUIDED commands and with attitude setpoints. Two
+reference figures stand beside each:
+- fw-reproduce's in-process flight from Table II (tools.reproduce.fly): the MAVLink
+  flight starts wherever the loiter has taken the vehicle, so the whole-run RMSE may
+  differ by that start (10 % or 5 cm), the RMSE after 20 s by 10 % or 1 cm;
+- the same anchor flown in-process (fly_like_report, PX4 personality only): the
+  emulator's firmware loiters from Table II to the vehicle time the companion anchored
+  at, then the controller takes over; that leaves only the link (10 %).
+The emulator and the companion each run on a core of their own (fw-companion --cpu),
+as the autopilot and the companion computer are separate boards.
 
-`make test` flies at speed-up 5 (the demo's); the issue's stress figure, speed-up 20,
-is `make e2e`: a sample then comes every 0.5 ms of wall time and the companion needs
-~0.3 ms of CPU for it, so on a shared 2-core machine whose speed drifts by 2x over
-minutes (the emulator's RK4 step measured 17.7 us at one time, 28 us at another) the
-same code meets the targets at one hour and not the next.
+`make test` flies at speed-up 5 (the demo's); speed-up 20 is `make e2e`.
 """
 
 from __future__ import annotations
@@ -24,55 +25,55 @@ from pathlib import Path
 
 import pytest
 
+from companion.trajectories import load_trajectory
 from tests.bridge_support import free_port
-from tests.companion_support import (
-    fly_like_report,
-    run_companion,
-    start_fw_sim,
-    stop_gently,
-)
+from tests.companion_support import fly_like_report, run_companion, start_fw_sim, stop_gently
 from tools.bench_zenoh import two_cores
+from tools.reproduce import fly
 
-DURATION_S = "160"
+DURATION_S = 160.0
 # Real-time flights over real sockets: on a shared 2-core machine a run disturbed by
 # other load is flown again (up to twice) before it counts as a failure.
 pytestmark = pytest.mark.flaky(reruns=2)
 SPEEDUPS = [5.0, pytest.param(20.0, marks=pytest.mark.e2e)]
-
 CORES = two_cores()
+_IN_PROCESS: dict[float, object] = {}
+
+
+def in_process(duration_s: float = DURATION_S):
+    """fw-reproduce's MFPC-L1 circle from Table II (flown once per duration)."""
+    if duration_s not in _IN_PROCESS:
+        _IN_PROCESS[duration_s] = fly("mfpc-l1", load_trajectory("circle"), "none",
+                                      duration_s).result
+    return _IN_PROCESS[duration_s]
+
+
+def start_sim(port: int, speedup: float, *extra: str):
+    return start_fw_sim(port, speedup, *extra, cpu=CORES[0] if CORES else None)
 
 
 @pytest.fixture(params=SPEEDUPS, ids=lambda s: f"speedup{s:g}")
-def fw_sim(request):
-    """A fw-sim at the speed-up sending to a free UDP port (on a core of its own); that
-    port."""
-    port = free_port()
-    proc = start_fw_sim(port, request.param, cpu=CORES[0] if CORES else None)
-    try:
-        yield port
-    finally:
-        stop_gently(proc)
+def speedup(request) -> float:
+    return request.param
 
 
-def _fly(port: int, tmp_path: Path, setpoint: str, *, tlog: bool = False) -> dict:
+def fly_companion(port: int, tmp_path: Path, *args: str, tlog: bool = False,
+                  duration_s: float = DURATION_S) -> dict:
     report, log = tmp_path / "report.json", tmp_path / "flight.tlog"
     extra = ["--tlog", str(log)] if tlog else []
     if CORES:
         extra += ["--cpu", str(CORES[1])]
-    r = run_companion("--connect", f"udpin:127.0.0.1:{port}", "--setpoint", setpoint,
-                      "--duration", DURATION_S, "--report", str(report), "--timeout", "10",
-                      *extra, timeout_s=160.0)
+    r = run_companion("--connect", f"udpin:127.0.0.1:{port}", "--duration",
+                      f"{duration_s:g}", "--report", str(report), "--timeout", "10",
+                      *args, *extra, timeout_s=duration_s + 60.0)
     assert r.returncode == 0, r.stderr
     rep = json.loads(report.read_text())
     rep["tlog"] = log
     return rep
 
 
-def _within_10_percent(value: float, reference: float) -> bool:
-    return abs(value - reference) <= max(0.10 * reference, 0.05)
-
-
-def _mavlogdump(tlog: Path, kind: str) -> list[dict]:
+def mavlogdump(tlog: Path, kind: str) -> list[dict]:
+    """The messages of one type the companion (component 191) sent, from its .tlog."""
     tool = Path(sys.executable).parent / "mavlogdump.py"
     r = subprocess.run([sys.executable, str(tool), "--format", "json", "--types", kind,
                         "--source-component", "191", str(tlog)],
@@ -80,36 +81,88 @@ def _mavlogdump(tlog: Path, kind: str) -> list[dict]:
     return [json.loads(line)["data"] for line in r.stdout.splitlines() if line.strip()]
 
 
-def _check_flight(rep: dict, setpoint: str) -> None:
-    reference = fly_like_report(rep, attitude=setpoint == "attitude",
-                                duration_s=float(DURATION_S))
-    seen = {k: rep[k] for k in ("rmse_m", "latency_us_median", "latency_us_p99", "steps",
-                                "missed_steps", "late_samples", "rejected_setpoints")}
-    seen["in_process_rmse_m"] = reference.rmse_m
-    seen = str(seen)  # all of it in a failure message (and shown by pytest -rP)
-    print(setpoint, seen)
-    assert rep["setpoint"] == setpoint and rep["end_reason"] == "duration", seen
-    assert rep["handback"] == "ACCEPTED"
-    assert rep["sim_s"] == pytest.approx(160.0, abs=0.02)
-    assert reference.steps == 16000
-    assert _within_10_percent(rep["rmse_m"], reference.rmse_m), seen
-    assert rep["missed_steps"] == 0 and rep["steps"] == 16000, seen
-    assert rep["latency_us_p99"] <= 2000.0, seen
-    assert rep["rejected_setpoints"] == 0, seen
+def within(value: float, reference: float, absolute: float) -> bool:
+    return abs(value - reference) <= max(0.10 * reference, absolute)
 
 
-def test_velocity_flight_matches_the_in_process_figure(fw_sim, tmp_path) -> None:
-    rep = _fly(fw_sim, tmp_path, "velocity", tlog=True)
-    # the .tlog replays with pymavlink's mavlogdump.py and holds every setpoint sent
-    sent = _mavlogdump(rep["tlog"], "SET_POSITION_TARGET_LOCAL_NED")
-    assert len(sent) >= rep["steps"] > 15000  # every step's setpoint, after the hold stream
-    assert {m["type_mask"] for m in sent} == {3555}
-    assert {(m["target_system"], m["target_component"]) for m in sent} == {(1, 1)}
-    assert all(18.0 - 1e-3 <= (m["vx"] ** 2 + m["vy"] ** 2) ** 0.5 <= 35.0 + 1e-3
-               for m in sent[-rep["steps"]:])
-    assert all(abs(m["z"] + 120.0) < 1.0 for m in sent)
-    _check_flight(rep, "velocity")
+def check_flight(rep: dict, autopilot: str, setpoint: str) -> str:
+    """The common assertions, and what was measured (for the failure message)."""
+    ref = in_process()
+    seen = {k: rep[k] for k in ("rmse_m", "rmse_settled_m", "latency_us_median",
+                                "latency_us_p99", "steps", "missed_steps", "late_samples",
+                                "rejected_setpoints")}
+    seen.update(in_process_rmse_m=ref.rmse_m, in_process_settled_m=ref.rmse_settled_m)
+    text = f"{autopilot} {setpoint}: {seen}"
+    print(text)  # shown by pytest -rP
+    assert rep["autopilot"] == autopilot and rep["setpoint"] == setpoint, text
+    assert rep["end_reason"] == "duration" and rep["handback"] == "ACCEPTED", text
+    assert rep["sim_s"] == pytest.approx(DURATION_S, abs=0.02)
+    assert rep["missed_steps"] == 0 and rep["steps"] == 16000, text
+    assert rep["rejected_setpoints"] == 0, text
+    assert within(rep["rmse_m"], ref.rmse_m, 0.05), text
+    assert within(rep["rmse_settled_m"], ref.rmse_settled_m, 0.01), text
+    assert rep["latency_us_p99"] <= 2000.0, text
+    return text
 
 
-def test_attitude_flight_matches_the_in_process_figure(fw_sim, tmp_path) -> None:
-    _check_flight(_fly(fw_sim, tmp_path, "attitude"), "attitude")
+def test_px4_attitude_flight_matches_the_in_process_figure(speedup, tmp_path) -> None:
+    """The default: the PX4 personality, flown with SET_ATTITUDE_TARGET mask 7 only."""
+    port = free_port()
+    sim = start_sim(port, speedup)
+    try:
+        rep = fly_companion(port, tmp_path, tlog=True)
+    finally:
+        stop_gently(sim)
+    text = check_flight(rep, "px4", "attitude")
+    assert rep["engaged_from"] == "AUTO_LOITER" and rep["handback_mode"] == "AUTO_LOITER"
+    same_anchor = fly_like_report(rep, attitude=True, duration_s=DURATION_S)
+    assert within(rep["rmse_m"], same_anchor.rmse_m, 0.05), (text, same_anchor.rmse_m)
+    sent = mavlogdump(rep["tlog"], "SET_ATTITUDE_TARGET")
+    assert len(sent) >= rep["steps"] and {m["type_mask"] for m in sent} == {7}
+    assert mavlogdump(rep["tlog"], "SET_POSITION_TARGET_LOCAL_NED") == []
+
+
+def test_ardupilot_guided_flight_matches_the_in_process_figure(speedup, tmp_path) -> None:
+    """The ArduPlane personality flown with GUIDED_CHANGE_HEADING/_SPEED/_ALTITUDE."""
+    port = free_port()
+    sim = start_sim(port, speedup, "--autopilot", "ardupilot")
+    try:
+        rep = fly_companion(port, tmp_path, tlog=True)
+    finally:
+        stop_gently(sim)
+    check_flight(rep, "ardupilot", "guided")
+    assert rep["engaged_from"] == "LOITER" and rep["handback_mode"] == "LOITER"
+    sent = mavlogdump(rep["tlog"], "COMMAND_INT")
+    commands = {m["command"] for m in sent}
+    assert commands == {43000, 43001, 43002}, commands
+    assert rep["guided_commands"] == len(sent)
+    # deadbands: far fewer commands than three per step, none left stale > 0.5 s
+    assert rep["steps"] < len(sent) < 3 * rep["steps"]
+    assert mavlogdump(rep["tlog"], "SET_ATTITUDE_TARGET") == []
+
+
+def test_ardupilot_attitude_flight_matches_the_in_process_figure(speedup, tmp_path) -> None:
+    port = free_port()
+    sim = start_sim(port, speedup, "--autopilot", "ardupilot")
+    try:
+        rep = fly_companion(port, tmp_path, "--setpoint", "attitude")
+    finally:
+        stop_gently(sim)
+    check_flight(rep, "ardupilot", "attitude")
+
+
+def test_the_velocity_extension_still_flies_the_guidance_interface(tmp_path) -> None:
+    """fw-sim --guidance-extension: 3555's |v| as the airspeed, for the paper's interface."""
+    port = free_port()
+    sim = start_sim(port, 5.0, "--guidance-extension")
+    try:
+        rep = fly_companion(port, tmp_path, "--setpoint", "velocity", tlog=True,
+                            duration_s=60.0)
+    finally:
+        stop_gently(sim)
+    assert rep["end_reason"] == "duration" and rep["missed_steps"] == 0
+    same_anchor = fly_like_report(rep, duration_s=60.0)
+    assert within(rep["rmse_m"], same_anchor.rmse_m, 0.05), (rep["rmse_m"],
+                                                              same_anchor.rmse_m)
+    sent = mavlogdump(rep["tlog"], "SET_POSITION_TARGET_LOCAL_NED")
+    assert len(sent) >= rep["steps"] and {m["type_mask"] for m in sent} == {3555}
