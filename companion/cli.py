@@ -91,7 +91,10 @@ def _system_id(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog=PROG, description=__doc__.splitlines()[0])
+    doc = __doc__ or ""
+    p = _Parser(prog=PROG, description=doc.splitlines()[0],
+                epilog=doc[doc.index("Exit status:"):],
+                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--connect", default=DEFAULT_CONNECT, metavar="URL",
                    help=f"autopilot connection string (default {DEFAULT_CONNECT})")
     p.add_argument("--controller", default=DEFAULT_CONTROLLER, metavar="NAME",
