@@ -34,10 +34,10 @@ reproduce: $(STAMP)
 	$(VENV)/bin/fw-reproduce --scenario all
 
 # Fly the paper's scenarios and the turbulence study again and check every figure of
-# README.md's tables (~4 min).
+# the published tables in docs/results.md (~4 min).
 check-readme: $(STAMP)
-	$(VENV)/bin/fw-reproduce --scenario all --check-readme README.md
-	$(PY) -m tools.robustness --intensity all --check-readme README.md
+	$(VENV)/bin/fw-reproduce --scenario all --check-readme docs/results.md
+	$(PY) -m tools.robustness --intensity all --check-readme docs/results.md
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

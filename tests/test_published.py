@@ -1,4 +1,4 @@
-"""Golden results: the README's tables are what fw-reproduce flies today.
+"""Golden results: the published tables (docs/results.md) are what fw-reproduce flies.
 
 A real subprocess of the CLI flies the paper's three scenarios (15 flights, ~30 s) once;
 every flown figure of README.md's tables must match within 1 % (and the printed
@@ -18,7 +18,7 @@ import pytest
 from tests.cli_support import run_module
 from tools.published import CHECKED, published_tables
 
-README = pathlib.Path(__file__).resolve().parents[1] / "README.md"
+README = pathlib.Path(__file__).resolve().parents[1] / "docs" / "results.md"
 PRINTED_STEP = {"{:.4f}": 1e-4, "{:.2f}": 1e-2}
 
 
