@@ -26,6 +26,7 @@ Exit status:
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import os
 import signal
@@ -56,6 +57,7 @@ from mavlink_bridge import ids
 from mavlink_bridge.autopilots import AUTOPILOT_CHOICES
 from mavlink_bridge.errors import ConfigError, FwUavError, LinkError
 from mavlink_bridge.link import Link
+from mavlink_bridge.logs import add_logging_arguments, setup_logging
 from mavlink_bridge.zenoh_config import add_zenoh_arguments, settings_from_args
 
 DEFAULT_CONNECT = f"udpin:0.0.0.0:{ids.OFFBOARD_UDP_PORT}"
@@ -142,6 +144,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-zenoh", action="store_true",
                    help="do not republish telemetry on Zenoh (on by default)")
     add_zenoh_arguments(p)
+    add_logging_arguments(p)
     return p
 
 
@@ -241,6 +244,8 @@ def _prepare(args: argparse.Namespace) -> tuple[CompanionSession, Link, ZenohTel
         raise ConfigError(f"--connect {args.connect!r}: {exc}") from None
     except LinkError as exc:
         raise LinkError(f"--connect {args.connect!r}: {exc}") from None
+    logging.getLogger(PROG).info("connected: %s as system %d component %d", " ".join(
+        link.urls), args.sysid, ids.MAV_COMP_ID_ONBOARD_COMPUTER)
     session = CompanionSession(link, controller, path, config, attitude)
     telemetry = None
     if zenoh_settings is not None:
@@ -286,6 +291,7 @@ def _fly(session: CompanionSession) -> SessionOutcome | int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    setup_logging(PROG, args)
     if args.list_controllers:
         print("\n".join(controller_names()))
         return EXIT_OK

@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import collections
 import gc
+import logging
 import math
 import re
 import threading
@@ -76,7 +77,8 @@ from mavlink_bridge.autopilots import (
 )
 from mavlink_bridge.commands import CommandResult, set_mode
 from mavlink_bridge.errors import ConfigError, FwUavError
-from mavlink_bridge.link import Link, Target
+from mavlink_bridge.link import Link, LinkCounters, Target
+from mavlink_bridge.logs import severity_level, severity_name
 from mavlink_bridge.messages import Message
 from mavlink_bridge.setpoints import SetpointRejected
 from mavlink_bridge.telemetry import TelemetryDecoder, VehicleStatus, request_streams
@@ -106,6 +108,12 @@ MODE_COMMANDS = (ids.MAV_CMD_DO_SET_MODE, ids.MAV_CMD_NAV_RETURN_TO_LAUNCH)
 GUIDED_COMMANDS = (ids.MAV_CMD_GUIDED_CHANGE_SPEED, ids.MAV_CMD_GUIDED_CHANGE_ALTITUDE,
                    ids.MAV_CMD_GUIDED_CHANGE_HEADING)
 NOT_SENT = "NOT_SENT"
+PROGRESS_EVERY_S = 10.0
+"""Vehicle seconds between two progress lines in the log."""
+LINK_PROBLEMS = ("bad_crc", "bad_signature", "bad_data", "lost", "dropped", "send_failures",
+                 "io_errors")
+"""Link counters that are logged (once each, then counted) as soon as they move."""
+log = logging.getLogger("fw-companion")
 _POLL_S = 0.05
 _MORE = re.compile(r"\(\+(\d+) more\)")
 _MODE_RETRY_S = 0.25
@@ -252,6 +260,7 @@ class CompanionSession:
         self._texts = StatusTexts()
         self._recent_texts: collections.deque[tuple[float, str]] = collections.deque(maxlen=8)
         self._foreign_mode_ack = ""
+        self._link_logged: set[str] = set()
         self._control_seen = False
         self._status_at = self._mode_acked_at = 0.0
         self._period_s = 1.0 / config.telemetry_rate_hz
@@ -356,6 +365,8 @@ class CompanionSession:
         if text is None:
             return
         self._recent_texts.append((time.monotonic(), text))
+        severity = int(getattr(msg, "severity", 4))
+        log.log(severity_level(severity), "vehicle [%s]: %s", severity_name(severity), text)
         if "rejected" in text.lower():
             more = _MORE.search(text)  # a rate-limited report: "... (+N more)"
             self._rejected_vehicle += 1 + (int(more.group(1)) if more else 0)
@@ -408,7 +419,11 @@ class CompanionSession:
                 raise NoHeartbeat(f"no autopilot heartbeat on {', '.join(self.link.urls)} "
                                   f"within {self.config.timeout_s:g} s")
             self._newest(min(left, _POLL_S))
-        self.target = Target(self.status.system_id, self.status.component_id)
+        st = self.status
+        self.target = Target(st.system_id, st.component_id)
+        log.info("heartbeat: system %d component %d, %s, mode %s, %s", st.system_id,
+                 st.component_id, autopilot_label(st.autopilot), st.mode,
+                 "armed" if st.armed else "disarmed")
 
     def _choose_dialect(self) -> None:
         """The firmware's profile and setpoint writer (EngageRefused if not ours)."""
@@ -427,6 +442,8 @@ class CompanionSession:
             raise EngageRefused(str(exc)) from None
         self.profile = seen
         self.writer = self._make_writer(setpoint)
+        log.info("dialect: %s, %s setpoints, control mode %s", seen.label, setpoint,
+                 seen.control_mode)
 
     def _make_writer(self, setpoint: str) -> SetpointWriter:
         send, clock = self.link.send, self.link.time_boot_ms
@@ -442,6 +459,8 @@ class CompanionSession:
         names = STREAMED_MESSAGES + (AIRSPEED_STREAMS if fast_airspeed else ())
         rates = dict.fromkeys(names, self.config.telemetry_rate_hz)
         self.stream_results = request_streams(self.link, rates, target=self.target)
+        log.info("streams: %s", ", ".join(
+            f"{n} {rates[n]:g} Hz {r.name}" for n, r in self.stream_results.items()))
 
     def _check_vehicle(self) -> None:
         """The pre-engage checks on the newest telemetry (EngageRefused on a failure)."""
@@ -451,8 +470,10 @@ class CompanionSession:
         problem = pre_engage_problem(self.status, state, age, self.config.limits, self.profile)
         if problem:
             raise EngageRefused(f"refused: {problem}")
-        assert self.status is not None
+        assert self.status is not None and state is not None
         self.engaged_from = self.status.mode
+        log.info("checks passed: armed, altitude %.1f m, airspeed %.1f m/s, mode %s",
+                 state.altitude_m, state.airspeed_mps, self.engaged_from)
 
     def _engage(self) -> VehicleState:
         """Take the control mode (see the module docstring); the anchor sample."""
@@ -478,8 +499,10 @@ class CompanionSession:
             if request is not None and request.done:
                 if request.result.accepted:
                     self._mode_acked_at = time.monotonic()
+                    log.info("engaged: %s accepted", profile.control_mode)
                     return self._newest(cfg.timeout_s) or state
                 last, request = f"last answer {request.result.name}", None
+                log.info("%s not accepted (%s), asking again", profile.control_mode, last)
                 next_try = time.monotonic() + _MODE_RETRY_S
             if profile.setpoints_before_mode and state.time_s >= next_hold_s:
                 self._guarded(writer.hold, state)
@@ -488,6 +511,7 @@ class CompanionSession:
             streamed = (not profile.setpoints_before_mode
                         or state.time_s - first_s >= cfg.offboard_stream_s)
             if request is None and streamed and time.monotonic() >= next_try:
+                log.debug("asking for %s", profile.control_mode)
                 request = Background(lambda: self._set_mode(profile.control_mode))
 
     def _set_mode(self, mode: str, **options: float) -> CommandResult:
@@ -512,6 +536,9 @@ class CompanionSession:
         loop = self.loop = FlightLoop(self.controller, path, diverged_m=cfg.diverged_m)
         writer.reset()
         self._control_seen = False
+        log.info("flying %s for %g s: anchored at north %.1f m east %.1f m, course %.1f deg, "
+                 "vehicle time %.2f s", self.controller.name, cfg.duration_s, anchor.north_m,
+                 anchor.east_m, math.degrees(anchor.course_rad), anchor.time_s)
         tally = Tally(anchor.time_s, self._period_s)
         status = StatusLine(cfg.status_line)
         end_s = anchor.time_s + cfg.duration_s - 0.5 * self._period_s
@@ -525,11 +552,24 @@ class CompanionSession:
         sim_s = tally.last_s + self._period_s - anchor.time_s  # the time the steps flew
         handback_mode = ""
         handback = NOT_SENT
+        log.log(logging.INFO if reason in COMPANION_ENDED else logging.WARNING,
+                "ended: %s after %.1f s of vehicle time (%d steps, %d missed)",
+                self.takeover.line() if self.takeover is not None else reason, sim_s,
+                len(tally.latencies_us), tally.missed)
+        self._log_link_problems()
+        c = self.link.counters()
+        log.info("link totals: received %d, sent %d, %s", c.received, c.sent,
+                 ", ".join(f"{n.replace('_', ' ')} {getattr(c, n)}" for n in LINK_PROBLEMS))
         if reason in COMPANION_ENDED:
             handback_mode = self.profile.normalize_mode(cfg.handback_mode or self.engaged_from)
             handback = self._hand_back(handback_mode)
-        elif self.takeover is not None:
-            reason = self.takeover.line()
+            log.log(logging.INFO if handback == "ACCEPTED" else logging.ERROR,
+                    "handed back: %s %s", handback_mode, handback)
+        else:
+            log.warning("nothing commanded: no hand-back after %s",
+                        "control was taken away" if self.takeover else reason)
+            if self.takeover is not None:
+                reason = self.takeover.line()
         return SessionOutcome(
             result_of(loop, wall_s, sim_s), reason, handback, tuple(tally.latencies_us),
             tally.missed, tally.skipped, tally.late, self.decoder.stale_airspeed,
@@ -543,9 +583,13 @@ class CompanionSession:
     def _fly_samples(self, loop: FlightLoop, anchor: VehicleState, tally: Tally,
                      status: StatusLine, end_s: float) -> str:
         """Step on every sample until the end; why it ended."""
+        next_progress_s = anchor.time_s + PROGRESS_EVERY_S
         for state, t_rx in self._samples(anchor, tally):
             if state.time_s >= end_s:
                 return "duration"
+            if state.time_s >= next_progress_s:
+                next_progress_s += PROGRESS_EVERY_S
+                self._progress(state.time_s - anchor.time_s, loop, tally)
             reason = self._why_stop(loop, state)
             if reason:
                 return reason
@@ -590,6 +634,30 @@ class CompanionSession:
                                      texts)
             return "control taken away"
         return ""
+
+    def _progress(self, t_s: float, loop: FlightLoop, tally: Tally) -> None:
+        """One progress line (every PROGRESS_EVERY_S of vehicle time, off the hot path's
+        per-sample work)."""
+        sample = loop.last
+        if sample is not None:
+            log.info("t %.0f s: error %.3f m, cross-track %.3f m, latency %.0f us, "
+                     "missed %d, rejected %d", t_s, sample.error_m, sample.xtrack_m,
+                     tally.last_latency_us, tally.missed,
+                     self._rejected_vehicle + self._rejected_local)
+        self._log_link_problems()
+
+    def _log_link_problems(self) -> None:
+        """A warning the first time each link problem counter moves; the totals later."""
+        counters: LinkCounters = self.link.counters()
+        for name in LINK_PROBLEMS:
+            value = getattr(counters, name)
+            if value and name not in self._link_logged:
+                self._link_logged.add(name)
+                detail = (f" (last: {self.link.last_io_error})"
+                          if name == "io_errors" and getattr(self.link, "last_io_error", None)
+                          else "")
+                log.warning("link: %s %d%s; counted from now on, totals when the flight ends",
+                            name.replace("_", " "), value, detail)
 
     def _hand_back(self, mode: str) -> str:
         """Ask for the hand-back mode until accepted or the timeout; the last answer."""

@@ -11,6 +11,7 @@ silent, or fall back to AUTO_LOITER at given vehicle times. It records what it g
 from __future__ import annotations
 
 import math
+import re
 import signal
 import socket
 import subprocess
@@ -207,6 +208,19 @@ class ScriptedAutopilot:
         self._stop.set()
         self._thread.join(timeout=2.0)
         self.link.close()
+
+
+_LOG_LINE = re.compile(r"^\d{4}-\d\d-\d\d \d\d:\d\d:\d\d\.\d{3} ")
+
+
+def plain_lines(stderr: str) -> list[str]:
+    """stderr without the timestamped log lines: the one-line errors a CLI prints."""
+    return [line for line in stderr.strip().splitlines() if not _LOG_LINE.match(line)]
+
+
+def log_lines(stderr: str) -> list[str]:
+    """Only the timestamped log lines of stderr."""
+    return [line for line in stderr.strip().splitlines() if _LOG_LINE.match(line)]
 
 
 def _companion_argv(args: tuple[str, ...]) -> list[str]:

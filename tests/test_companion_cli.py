@@ -8,6 +8,8 @@ The flights against the emulator itself are in test_companion_e2e.py.
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import time
 
 import pytest
@@ -18,6 +20,8 @@ from tests.bridge_support import free_port
 from tests.companion_support import (
     Script,
     ScriptedAutopilot,
+    log_lines,
+    plain_lines,
     run_companion,
     start_companion,
     stop_process,
@@ -176,7 +180,7 @@ def test_offboard_refused_exits_4_within_the_timeout(autopilot, tmp_path) -> Non
     rc, rep, err = _fly(port, tmp_path, "--duration", "10")
     elapsed = time.monotonic() - t0
     assert rc == cli.EXIT_REFUSED
-    lines = err.strip().splitlines()
+    lines = plain_lines(err)
     assert len(lines) == 1 and "OFFBOARD not accepted within 3 s" in lines[0], err
     assert "TEMPORARILY_REJECTED" in lines[0]
     assert ap.record.mode_requests.count("OFFBOARD") >= 3  # retried
@@ -213,7 +217,7 @@ def test_no_heartbeat_exits_3_after_the_timeout() -> None:
     r = run_companion("--connect", f"udpin:127.0.0.1:{port}", "--timeout", "1")
     elapsed = time.monotonic() - t0
     assert r.returncode == cli.EXIT_NO_VEHICLE
-    lines = r.stderr.strip().splitlines()
+    lines = plain_lines(r.stderr)
     assert len(lines) == 1 and "no autopilot heartbeat" in lines[0] and "1 s" in lines[0]
     assert 1.0 <= elapsed < 6.0
 
@@ -221,7 +225,7 @@ def test_no_heartbeat_exits_3_after_the_timeout() -> None:
 def test_bad_connection_string_exits_2_naming_it() -> None:
     r = run_companion("--connect", "udpout:127.0.0.1:notaport", "--timeout", "1")
     assert r.returncode == cli.EXIT_USAGE
-    lines = r.stderr.strip().splitlines()
+    lines = plain_lines(r.stderr)
     assert len(lines) == 1 and "--connect" in lines[0] and "notaport" in lines[0], r.stderr
 
 
@@ -259,7 +263,7 @@ def test_bad_options_exit_2_with_one_line(tmp_path, capsys, args: list[str],
     with pytest.raises(SystemExit) as exc:
         raise SystemExit(cli.main(["--connect", "udpin:127.0.0.1:0", *args]))
     assert exc.value.code == cli.EXIT_USAGE
-    lines = capsys.readouterr().err.strip().splitlines()
+    lines = plain_lines(capsys.readouterr().err)
     assert len(lines) == 1 and needle in lines[0], lines
 
 
@@ -281,7 +285,7 @@ def test_pre_engage_checks_refuse_with_exit_4_commanding_nothing(tmp_path, scrip
     finally:
         ap.stop()
     assert rc == cli.EXIT_REFUSED, err
-    lines = err.strip().splitlines()
+    lines = plain_lines(err)
     assert len(lines) == 1 and needle in lines[0], err
     assert rep == {} and ap.record.mode_requests == [] and ap.record.setpoints == 0
 
@@ -296,3 +300,29 @@ def test_from_modes_lets_the_operator_allow_another_mode(tmp_path) -> None:
     assert rc == 0, err
     assert rep["engaged_from"] == "AUTO_RTL" and rep["handback_mode"] == "AUTO_RTL"
     assert ap.record.mode_requests == ["OFFBOARD", "AUTO_RTL"]  # back where it was
+
+
+@pytest.mark.parametrize("autopilot", [Script(reject_setpoints=2)], indirect=True)
+def test_the_log_in_a_file_tells_every_phase_and_the_vehicles_statustext(
+        autopilot, tmp_path) -> None:
+    """Not on a terminal (a service's journal): timestamped phases, progress every 10 s
+    of vehicle time, the vehicle's STATUSTEXT with its severity."""
+    _, port = autopilot
+    log = tmp_path / "companion.log"
+    with log.open("w") as out:
+        proc = subprocess.run(
+            [sys.executable, "-m", "companion.cli", "--connect", f"udpin:127.0.0.1:{port}",
+             "--duration", "12", "--timeout", "3", "--setpoint", "velocity", "--no-zenoh"],
+            stdout=out, stderr=subprocess.STDOUT, timeout=60, check=False)
+    text = log.read_text()
+    assert proc.returncode == 0, text
+    lines = log_lines(text)
+    for phase in ("connected: udpin:127.0.0.1", "heartbeat: system 1 component 1, "
+                  "MAV_AUTOPILOT_PX4 (12), mode AUTO_LOITER, armed",
+                  "dialect: PX4, velocity setpoints, control mode OFFBOARD",
+                  "streams: LOCAL_POSITION_NED 100 Hz ACCEPTED", "checks passed: armed",
+                  "engaged: OFFBOARD accepted", "flying mfpc-l1 for 12 s", "t 10 s: error",
+                  "ended: duration after 12.0 s", "handed back: AUTO_LOITER ACCEPTED",
+                  "WARNING fw-companion: vehicle [WARNING]: setpoint rejected: test 1"):
+        assert any(phase in line for line in lines), (phase, text)
+    assert "position RMSE" in text  # the summary on stdout, after the log

@@ -1,0 +1,70 @@
+"""Logging for the fw-* tools: timestamped lines on stderr, `-v` / `-q`, MAVLink severities.
+
+Every CLI calls `setup_logging(prog, args)` once; modules log through
+`logging.getLogger(prog)`. Lines look like
+
+    2026-12-18 01:02:03.456 INFO    fw-companion: engaged: OFFBOARD accepted, ...
+
+so that an operator reading a systemd journal or a redirected file always knows which
+phase the program is in. A vehicle's STATUSTEXT is logged at the level its MAV_SEVERITY
+maps to (`severity_level`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+FORMAT = "%(asctime)s.%(msecs)03d %(levelname)-7s %(name)s: %(message)s"
+DATE_FORMAT = "%Y-%m-%d %H:%M:%S"
+SEVERITY_NAMES = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO",
+                  "DEBUG")
+"""MAV_SEVERITY 0..7 by name."""
+_SEVERITY_LEVELS = (logging.CRITICAL, logging.CRITICAL, logging.CRITICAL, logging.ERROR,
+                    logging.WARNING, logging.INFO, logging.INFO, logging.DEBUG)
+
+
+class _StderrHandler(logging.StreamHandler):  # type: ignore[type-arg]
+    """Writes to whatever sys.stderr is at the time (a test may have replaced it)."""
+
+    def __init__(self) -> None:
+        super().__init__(sys.stderr)
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.stream = sys.stderr
+        super().emit(record)
+
+
+def add_logging_arguments(parser: argparse.ArgumentParser) -> None:
+    """-v (more detail) and -q (less), each repeatable."""
+    parser.add_argument("-v", "--verbose", action="count", default=0,
+                        help="log more (-v: debug)")
+    parser.add_argument("-q", "--quiet", action="count", default=0,
+                        help="log less (-q: warnings only, -qq: errors only)")
+
+
+def setup_logging(prog: str, args: argparse.Namespace | None = None) -> logging.Logger:
+    """The tool's logger, writing to stderr at INFO moved by -v / -q."""
+    verbose = getattr(args, "verbose", 0) or 0
+    quiet = getattr(args, "quiet", 0) or 0
+    level = logging.INFO + 10 * (quiet - verbose)
+    logger = logging.getLogger(prog)
+    logger.setLevel(max(logging.DEBUG, min(logging.CRITICAL, level)))
+    if not any(getattr(h, "_fwuav", False) for h in logger.handlers):
+        handler = _StderrHandler()
+        handler.setFormatter(logging.Formatter(FORMAT, DATE_FORMAT))
+        handler._fwuav = True  # type: ignore[attr-defined]
+        logger.addHandler(handler)
+    logger.propagate = False
+    return logger
+
+
+def severity_level(severity: int) -> int:
+    """The logging level of a MAV_SEVERITY (unknown values: WARNING)."""
+    return _SEVERITY_LEVELS[severity] if 0 <= severity < len(_SEVERITY_LEVELS) else (
+        logging.WARNING)
+
+
+def severity_name(severity: int) -> str:
+    return SEVERITY_NAMES[severity] if 0 <= severity < len(SEVERITY_NAMES) else str(severity)
