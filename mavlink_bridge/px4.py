@@ -22,6 +22,7 @@ MODES: dict[str, tuple[int, int]] = {
     "AUTO_LOITER": (ids.PX4_MAIN_MODE_AUTO, ids.PX4_SUB_MODE_AUTO_LOITER),
     "AUTO_RTL": (ids.PX4_MAIN_MODE_AUTO, ids.PX4_SUB_MODE_AUTO_RTL),
     "AUTO_MISSION": (ids.PX4_MAIN_MODE_AUTO, ids.PX4_SUB_MODE_AUTO_MISSION),
+    "AUTO_LAND": (ids.PX4_MAIN_MODE_AUTO, ids.PX4_SUB_MODE_AUTO_LAND),
     "OFFBOARD": (ids.PX4_MAIN_MODE_OFFBOARD, 0),
 }
 """Canonical mode name -> (main mode, sub mode)."""
@@ -31,6 +32,7 @@ ALIASES: dict[str, str] = {
     "HOLD": "AUTO_LOITER",
     "RTL": "AUTO_RTL",
     "MISSION": "AUTO_MISSION",
+    "LAND": "AUTO_LAND",
     "ALTITUDE": "ALTCTL",
     "POSITION": "POSCTL",
 }
@@ -52,6 +54,7 @@ _MODE_FLAGS = {
     "AUTO_LOITER": _AUTO_FLAGS,
     "AUTO_RTL": _AUTO_FLAGS,
     "AUTO_MISSION": _AUTO_FLAGS,
+    "AUTO_LAND": _AUTO_FLAGS,
     "OFFBOARD": _AUTO_FLAGS,
 }
 

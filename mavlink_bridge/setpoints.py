@@ -11,6 +11,16 @@ to a VelocityClimb that the autopilot turns into an altitude target by integrati
 AttitudeCommand -> SET_ATTITUDE_TARGET, type_mask ids.ATTITUDE_TYPE_MASK = 7 (body
 rates ignored), q = (w, x, y, z) of the 3-2-1 Euler angles (NED -> body FRD), thrust 0..1.
 
+The emulator's decoders of every setpoint a PX4 fixed-wing reads (decode_local_ned,
+decode_attitude_target) add, besides the two above:
+    type_mask ids.PATH_TYPE_MASK 3520 (or PATH_ACCEL_TYPE_MASK 3072 with acceleration):
+        PathSetpoint, the path through (x, y) tangent to (vx, vy), altitude -z; the
+        acceleration's part normal to the velocity is the path's curvature
+    type_mask ids.POSITION_TYPE_MASK 3576: PositionSetpoint, a point (x, y, -z)
+    SET_ATTITUDE_TARGET type_mask ids.BODY_RATE_TYPE_MASK 128: BodyRateCommand
+The force-set bit (512) is ignored in every LOCAL_NED mask, the yaw bit (1024) in the
+path and position masks (a fixed-wing does not point its nose away from its track).
+
 Encoders refuse a bad command before it leaves; decoders (the emulator's side) refuse
 a bad message. Both raise SetpointRejected, a ConfigError whose `code` names the
 check (non_finite, out_of_range, frame, type_mask, quaternion, message_type) and
@@ -26,7 +36,12 @@ from mavlink_bridge import ids
 from mavlink_bridge.errors import ConfigError
 from mavlink_bridge.link import Target
 from mavlink_bridge.messages import Message
-from mavlink_bridge.vocabulary import AttitudeCommand, Command, GuidanceCommand
+from mavlink_bridge.vocabulary import (
+    AttitudeCommand,
+    BodyRateCommand,
+    Command,
+    GuidanceCommand,
+)
 
 _FLOAT32_SLACK = 1e-3  # float32 fields round a limit value by up to ~4e-6 relative
 
@@ -276,3 +291,140 @@ def encode_setpoint(
     if isinstance(cmd, AttitudeCommand):
         return encode_attitude(cmd, target, time_boot_ms=time_boot_ms, limits=limits)
     raise SetpointRejected("message_type", f"{type(cmd).__name__} is not a command")
+
+
+MIN_PATH_SPEED_MPS = 0.1
+"""A path setpoint's horizontal velocity must be at least this long to give a direction."""
+
+
+@dataclass(frozen=True, slots=True)
+class PathSetpoint:
+    """A received position + velocity setpoint: the path through (north_m, east_m)
+    tangent to (vn_mps, ve_mps) at altitude_m (positive up); an_mps2, ae_mps2 the
+    horizontal acceleration (0 when not given). The velocity's length is not a speed
+    the vehicle flies: only its direction is used."""
+
+    north_m: float
+    east_m: float
+    altitude_m: float
+    vn_mps: float
+    ve_mps: float
+    an_mps2: float = 0.0
+    ae_mps2: float = 0.0
+
+    @property
+    def course_rad(self) -> float:
+        return math.atan2(self.ve_mps, self.vn_mps)
+
+    @property
+    def curvature_per_m(self) -> float:
+        """Signed curvature a_n / |v|^2 (1/m) of the acceleration's part normal to the
+        velocity; positive turns right (clockwise seen from above)."""
+        speed2 = self.vn_mps**2 + self.ve_mps**2
+        cross = self.vn_mps * self.ae_mps2 - self.ve_mps * self.an_mps2
+        return cross / (speed2 * math.sqrt(speed2))
+
+
+@dataclass(frozen=True, slots=True)
+class PositionSetpoint:
+    """A received position-only setpoint: a point (NED north, east; altitude up, m)."""
+
+    north_m: float
+    east_m: float
+    altitude_m: float
+
+
+LocalSetpoint = GuidanceCommand | VelocityClimb | PathSetpoint | PositionSetpoint
+
+
+def _mask(msg: Message) -> int:
+    return int(msg.type_mask) & ~ids.PT_FORCE_SET
+
+
+def _position_mask(msg: Message) -> int:
+    """The mask of a position setpoint with the yaw bit set: a fixed-wing ignores the
+    yaw of a position or path setpoint (MAVSDK sends it used: 2496, 2552)."""
+    return _mask(msg) | ids.PT_IGNORE_YAW
+
+
+def decode_path(msg: Message, limits: SetpointLimits = DEFAULT_LIMITS) -> PathSetpoint:
+    """The PathSetpoint of a SET_POSITION_TARGET_LOCAL_NED with PATH_TYPE_MASK (3520) or
+    PATH_ACCEL_TYPE_MASK (3072), or SetpointRejected."""
+    _check_frame(msg)
+    mask = _position_mask(msg)
+    if mask not in (ids.PATH_TYPE_MASK, ids.PATH_ACCEL_TYPE_MASK):
+        raise SetpointRejected("type_mask", f"type_mask {msg.type_mask} is not "
+                               f"{ids.PATH_TYPE_MASK} or {ids.PATH_ACCEL_TYPE_MASK} (path)")
+    x, y, z = _finite("x", msg.x), _finite("y", msg.y), _finite("z", msg.z)
+    vx, vy = _finite("vx", msg.vx), _finite("vy", msg.vy)
+    _finite("vz", msg.vz)
+    ax = ay = 0.0
+    if mask == ids.PATH_ACCEL_TYPE_MASK:
+        ax, ay = _finite("afx", msg.afx), _finite("afy", msg.afy)
+        _finite("afz", msg.afz)
+    if math.hypot(vx, vy) < MIN_PATH_SPEED_MPS:
+        raise SetpointRejected("out_of_range", f"path velocity ({vx:.3g}, {vy:.3g}) m/s is "
+                               f"shorter than {MIN_PATH_SPEED_MPS} m/s: no direction")
+    _within("altitude_m", -z, limits.altitude_min_m, limits.altitude_max_m, _FLOAT32_SLACK)
+    return PathSetpoint(x, y, -z, vx, vy, ax, ay)
+
+
+def decode_position(msg: Message, limits: SetpointLimits = DEFAULT_LIMITS) -> PositionSetpoint:
+    """The PositionSetpoint of a SET_POSITION_TARGET_LOCAL_NED with POSITION_TYPE_MASK."""
+    _check_frame(msg)
+    if _position_mask(msg) != ids.POSITION_TYPE_MASK:
+        raise SetpointRejected("type_mask", f"type_mask {msg.type_mask} is not "
+                               f"{ids.POSITION_TYPE_MASK} (position only)")
+    x, y, z = _finite("x", msg.x), _finite("y", msg.y), _finite("z", msg.z)
+    _within("altitude_m", -z, limits.altitude_min_m, limits.altitude_max_m, _FLOAT32_SLACK)
+    return PositionSetpoint(x, y, -z)
+
+
+def decode_local_ned(msg: Message, limits: SetpointLimits = DEFAULT_LIMITS) -> LocalSetpoint:
+    """Any SET_POSITION_TARGET_LOCAL_NED the emulator reads, by type_mask: 3555 ->
+    GuidanceCommand, 2503/3527 -> VelocityClimb, 3520/3072 -> PathSetpoint, 3576 ->
+    PositionSetpoint; other masks are refused (code type_mask)."""
+    _check_frame(msg)
+    if _position_mask(msg) in (ids.PATH_TYPE_MASK, ids.PATH_ACCEL_TYPE_MASK):
+        return decode_path(msg, limits)
+    if _position_mask(msg) == ids.POSITION_TYPE_MASK:
+        return decode_position(msg, limits)
+    if is_velocity_climb(msg):
+        return decode_velocity_climb(msg, limits)
+    if _mask(msg) == ids.GUIDANCE_TYPE_MASK:
+        return decode_guidance(msg, limits)
+    raise SetpointRejected(
+        "type_mask",
+        f"type_mask {msg.type_mask} unsupported; only {ids.GUIDANCE_TYPE_MASK}, "
+        f"{ids.VELOCITY_TYPE_MASK}, {ids.PATH_TYPE_MASK}, {ids.PATH_ACCEL_TYPE_MASK}, "
+        f"{ids.POSITION_TYPE_MASK}",
+    )
+
+
+def decode_body_rate(msg: Message, limits: SetpointLimits = DEFAULT_LIMITS) -> BodyRateCommand:
+    """The BodyRateCommand of a SET_ATTITUDE_TARGET with BODY_RATE_TYPE_MASK (128)."""
+    del limits
+    if msg.type_mask != ids.BODY_RATE_TYPE_MASK:
+        raise SetpointRejected("type_mask", f"type_mask {msg.type_mask} is not "
+                               f"{ids.BODY_RATE_TYPE_MASK} (body rates + thrust)")
+    p = _finite("body_roll_rate", msg.body_roll_rate)
+    q = _finite("body_pitch_rate", msg.body_pitch_rate)
+    r = _finite("body_yaw_rate", msg.body_yaw_rate)
+    thrust = _finite("thrust", msg.thrust)
+    _within("thrust", thrust, 0.0, 1.0)
+    for name, value in (("body_roll_rate", p), ("body_pitch_rate", q), ("body_yaw_rate", r)):
+        _within(name, value, -2 * math.pi, 2 * math.pi)
+    return BodyRateCommand(p, q, r, thrust)
+
+
+def decode_attitude_target(msg: Message, limits: SetpointLimits = DEFAULT_LIMITS
+                           ) -> AttitudeCommand | BodyRateCommand:
+    """SET_ATTITUDE_TARGET with type_mask 7 (attitude) or 128 (body rates)."""
+    if msg.type_mask == ids.BODY_RATE_TYPE_MASK:
+        return decode_body_rate(msg, limits)
+    if msg.type_mask != ids.ATTITUDE_TYPE_MASK:
+        raise SetpointRejected(
+            "type_mask", f"type_mask {msg.type_mask} unsupported; only "
+            f"{ids.ATTITUDE_TYPE_MASK} (attitude + thrust) or {ids.BODY_RATE_TYPE_MASK} "
+            "(body rates + thrust)")
+    return decode_attitude(msg, limits)

@@ -90,6 +90,23 @@ class AttitudeCommand:
 Command = GuidanceCommand | AttitudeCommand
 
 
+@dataclass(frozen=True, slots=True)
+class BodyRateCommand:
+    """Command to an autopilot's rate loops: body rates p, q, r (rad/s, FRD), thrust 0..1.
+
+    The emulator tracks p and q; r is left to the yaw damper (a fixed-wing coordinates
+    its turns itself)."""
+
+    roll_rate_radps: float
+    pitch_rate_radps: float
+    yaw_rate_radps: float
+    thrust: float
+
+    def is_finite(self) -> bool:
+        return all(map(math.isfinite, (self.roll_rate_radps, self.pitch_rate_radps,
+                                       self.yaw_rate_radps, self.thrust)))
+
+
 def wrap_pi(angle_rad: float) -> float:
     """Wrap an angle to [-pi, pi)."""
     return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi

@@ -10,6 +10,13 @@ Guidance interface (airspeed, course, altitude):
 Attitude interface (roll, pitch, yaw, thrust 0..1): roll and pitch go straight to their
 PD loops, thrust maps linearly onto the flapping-frequency range; yaw is not commanded
 (the yaw damper keeps turns coordinated, as in PX4's fixed-wing attitude controller).
+Rate interface (BodyRateCommand p, q, thrust): PI rate loops on the aileron and the
+elevator, proportional gain = the attitude loop's kp times RATE_TAU_S (a rate error of
+1 rad/s deflects like an attitude error of RATE_TAU_S rad), integral corner
+RATE_KI_PER_S; r is left to the yaw damper.
+Mixed (MixedCommand): the guidance loops run as for a GuidanceCommand, optionally with a
+lower bank limit, and the axes the command gives (roll, pitch, thrust) replace their
+outputs; ArduPlane's GUIDED flies companion attitude axes over its own loops this way.
 
 Gains follow B&M's design rules from the airframe's transfer-function coefficients at
 the trim airspeed (`design_gains`), so a changed airframe gets a matching autopilot.
@@ -21,9 +28,32 @@ import math
 from dataclasses import dataclass, fields
 
 from mavlink_bridge.errors import ConfigError
-from mavlink_bridge.vocabulary import AttitudeCommand, GuidanceCommand
+from mavlink_bridge.vocabulary import AttitudeCommand, BodyRateCommand, GuidanceCommand
 from sim_vehicle.params import GRAVITY_MPS2, AirframeParams
 from sim_vehicle.trim import Trim
+
+RATE_TAU_S = 0.15
+"""Rate-loop proportional gain over the attitude loop's (s)."""
+RATE_KI_PER_S = 8.0
+"""Integral corner of the body-rate loops (1/s): integral gain = proportional gain * this."""
+RATE_INT_MAX = 0.5
+"""|integral of the rate error| limit (rad)."""
+
+
+@dataclass(frozen=True, slots=True)
+class MixedCommand:
+    """Guidance loops with some axes given: each of roll_rad, pitch_rad (rad, clamped to
+    the autopilot's limits) and thrust (0..1) replaces that loop's output when not None;
+    roll_limit_rad (when not None) lowers the course loop's bank limit."""
+
+    guidance: GuidanceCommand
+    roll_rad: float | None = None
+    pitch_rad: float | None = None
+    thrust: float | None = None
+    roll_limit_rad: float | None = None
+
+
+AnyCommand = GuidanceCommand | AttitudeCommand | BodyRateCommand | MixedCommand
 
 
 @dataclass(frozen=True, slots=True)
@@ -133,44 +163,95 @@ class Autopilot:
         self._alt_int = 0.0
         self._speed_int = 0.0
         self._washout = 0.0
+        self._p_int = self._q_int = 0.0
+        self._rate_mode = False
         self.roll_cmd_rad = 0.0
         self.pitch_cmd_rad = self.trim.state[7]
 
     def update(
         self, x: list[float], airspeed_mps: float, course_rad: float,
-        command: GuidanceCommand | AttitudeCommand,
+        command: AnyCommand,
     ) -> tuple[float, float, float, float]:
         """Elevator, aileron, rudder (rad) and wingbeat frequency (Hz) demands."""
-        g, p, dt = self.gains, self.params, self.dt_s
+        g, p = self.gains, self.params
+        if isinstance(command, BodyRateCommand):
+            elevator, aileron, freq = self._rate_loops(x, command)
+            return elevator, aileron, self._yaw_damper(x[11]), freq
+        self._rate_mode = False
         if isinstance(command, GuidanceCommand):
             roll_c = self._course_loop(command.course_rad, course_rad)
             pitch_c = self._altitude_loop(command.altitude_m, -x[2])
             freq = self._airspeed_loop(command.airspeed_mps, airspeed_mps)
+        elif isinstance(command, MixedCommand):
+            roll_c, pitch_c, freq = self._mixed(x, airspeed_mps, course_rad, command)
         else:
             roll_c = _sat(command.roll_rad, -g.roll_max_rad, g.roll_max_rad)
             pitch_c = _sat(command.pitch_rad, -g.pitch_max_rad, g.pitch_max_rad)
-            thrust = _sat(command.thrust, 0.0, 1.0)
-            freq = p.flap_freq_min_hz + thrust * (p.flap_freq_max_hz - p.flap_freq_min_hz)
+            freq = self._freq(command.thrust)
         self.roll_cmd_rad, self.pitch_cmd_rad = roll_c, pitch_c
-        phi, theta, pr, qr, rr = x[6], x[7], x[9], x[10], x[11]
+        phi, theta, pr, qr = x[6], x[7], x[9], x[10]
         aileron = _sat(g.roll_kp * (roll_c - phi) - g.roll_kd * pr,
                        -p.aileron_max_rad, p.aileron_max_rad)
         elevator = _sat(self.trim.elevator_rad + g.pitch_kp * (pitch_c - theta)
                         - g.pitch_kd * qr, -p.elevator_max_rad, p.elevator_max_rad)
+        return elevator, aileron, self._yaw_damper(x[11]), freq
+
+    def _freq(self, thrust: float) -> float:
+        p = self.params
+        return p.flap_freq_min_hz + _sat(thrust, 0.0, 1.0) * (
+            p.flap_freq_max_hz - p.flap_freq_min_hz)
+
+    def _mixed(self, x: list[float], airspeed_mps: float, course_rad: float,
+               command: MixedCommand) -> tuple[float, float, float]:
+        """The guidance loops' roll, pitch and frequency, the given axes replaced."""
+        g, guid = self.gains, command.guidance
+        limit = g.roll_max_rad if command.roll_limit_rad is None else min(
+            g.roll_max_rad, command.roll_limit_rad)
+        roll_c = self._course_loop(guid.course_rad, course_rad, limit)
+        pitch_c = self._altitude_loop(guid.altitude_m, -x[2])
+        freq = self._airspeed_loop(guid.airspeed_mps, airspeed_mps)
+        if command.roll_rad is not None:
+            roll_c = _sat(command.roll_rad, -g.roll_max_rad, g.roll_max_rad)
+        if command.pitch_rad is not None:
+            pitch_c = _sat(command.pitch_rad, -g.pitch_max_rad, g.pitch_max_rad)
+        if command.thrust is not None:
+            freq = self._freq(command.thrust)
+        return roll_c, pitch_c, freq
+
+    def _rate_loops(self, x: list[float], command: BodyRateCommand
+                    ) -> tuple[float, float, float]:
+        """PI loops on p and q (the integrals restart when the rate interface starts)."""
+        g, p, dt = self.gains, self.params, self.dt_s
+        if not self._rate_mode:
+            self._p_int = self._q_int = 0.0
+            self._rate_mode = True
+        ep, eq = command.roll_rate_radps - x[9], command.pitch_rate_radps - x[10]
+        self._p_int = _sat(self._p_int + dt * ep, -RATE_INT_MAX, RATE_INT_MAX)
+        self._q_int = _sat(self._q_int + dt * eq, -RATE_INT_MAX, RATE_INT_MAX)
+        kp, kq = g.roll_kp * RATE_TAU_S, g.pitch_kp * RATE_TAU_S
+        aileron = _sat(kp * (ep + RATE_KI_PER_S * self._p_int),
+                       -p.aileron_max_rad, p.aileron_max_rad)
+        elevator = _sat(self.trim.elevator_rad + kq * (eq + RATE_KI_PER_S * self._q_int),
+                        -p.elevator_max_rad, p.elevator_max_rad)
+        self.roll_cmd_rad, self.pitch_cmd_rad = x[6], x[7]
+        return elevator, aileron, self._freq(command.thrust)
+
+    def _yaw_damper(self, rr: float) -> float:
+        g, p, dt = self.gains, self.params, self.dt_s
         # washout s / (s + p_wo) on r, discretised with forward Euler on its state
         hp = rr - self._washout
         self._washout += dt * g.yaw_damper_p_wo * hp
-        rudder = _sat(g.yaw_damper_kr * hp, -p.rudder_max_rad, p.rudder_max_rad)
-        return elevator, aileron, rudder, freq
+        return _sat(g.yaw_damper_kr * hp, -p.rudder_max_rad, p.rudder_max_rad)
 
-    def _course_loop(self, course_c: float, course: float) -> float:
+    def _course_loop(self, course_c: float, course: float, limit: float | None = None
+                     ) -> float:
         g = self.gains
+        lim = g.roll_max_rad if limit is None else limit
         err = (course_c - course + math.pi) % (2.0 * math.pi) - math.pi
         unsat = g.course_kp * err + g.course_ki * self._course_int
-        if _may_integrate(unsat, -g.roll_max_rad, g.roll_max_rad, err):
+        if _may_integrate(unsat, -lim, lim, err):
             self._course_int += self.dt_s * err
-        return _sat(g.course_kp * err + g.course_ki * self._course_int,
-                    -g.roll_max_rad, g.roll_max_rad)
+        return _sat(g.course_kp * err + g.course_ki * self._course_int, -lim, lim)
 
     def _altitude_loop(self, alt_c: float, alt: float) -> float:
         g = self.gains

@@ -3,11 +3,13 @@
 By default it is a PX4-looking flight controller on MAVLink 2, laid out like PX4 SITL:
 it sends to UDP 127.0.0.1:14550 (ground station) and 127.0.0.1:14540 + N (companion,
 offboard API) and serves TCP 5760 + 10 N to any client; `--out` replaces the UDP
-defaults. The vehicle starts airborne at the paper's Table II state (120 m, 25 m/s,
-heading north), armed, loitering around that point. `--speedup` runs sim time faster
-than the wall clock; every message carries sim time. SIGINT/SIGTERM stop it cleanly
-with a summary. `fw-sim --offline` flies the paper's circle in-process and prints its
-tracking error.
+defaults. `--autopilot ardupilot` makes it an ArduPlane (serving TCP 5760, 5762 and
+5763 + 10 N, as ArduPilot SITL's SERIAL0..2, besides the same UDP outs); docs/emulator.md
+says what each personality does. The vehicle starts airborne at the paper's Table II
+state (120 m, 25 m/s, heading north), armed, loitering around that point. `--speedup`
+runs sim time faster than the wall clock; every message carries sim time.
+SIGINT/SIGTERM stop it cleanly with a summary. `fw-sim --offline` flies the paper's
+circle in-process and prints its tracking error.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import time
 
 from mavlink_bridge.errors import ConfigError, FwUavError
 from mavlink_bridge.telemetry import GeoOrigin
-from sim_vehicle.firmware import Firmware
+from sim_vehicle.firmware import FirmwareBase
 from sim_vehicle.offline import fly_offline_circle
 from sim_vehicle.params import AirframeParams, load_params
 from sim_vehicle.sensors import SensorSpec, parse_gps_noise
@@ -66,8 +68,20 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--out", action="append", metavar="URL",
                    help="connection string to send to (repeatable); replaces the UDP "
                         "defaults udpout:127.0.0.1:14550 and udpout:127.0.0.1:14540+N")
-    m.add_argument("--tcp", default="default", metavar="HOST:PORT|off",
-                   help="TCP port served to any client (default 0.0.0.0:5760+10N; off: none)")
+    m.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
+                   help="firmware personality: px4 (PX4 v1.15+ fixed-wing, default) or "
+                        "ardupilot (ArduPlane 4.4-4.6)")
+    m.add_argument("--manual-control", choices=("absent", "present"), default="absent",
+                   help="manual control input (RC or joystick): absent (default, a SITL "
+                        "with no joystick) or present (sticks centred)")
+    m.add_argument("--guidance-extension", action="store_true",
+                   help="PX4: fly velocity setpoints (type_mask 3555, 2503) as the "
+                        "emulator's extension (|v| airspeed, direction course); a real PX4 "
+                        "fixed-wing steers nothing with them")
+    m.add_argument("--tcp", action="append", metavar="HOST:PORT|off",
+                   help="TCP port served to any client (repeatable; default PX4 "
+                        "0.0.0.0:5760+10N, ArduPlane 5760, 5762, 5763 +10N; off drops the "
+                        "defaults and the ports given before it)")
     m.add_argument("--home", default="47.397742,8.545594,488", metavar="LAT,LON,ALT",
                    help="geodetic home = local NED origin, altitude MSL in m "
                         "(default 47.397742,8.545594,488 as PX4 SITL)")
@@ -92,11 +106,35 @@ def parse_home(text: str) -> GeoOrigin:
     return GeoOrigin(lat, lon, alt)
 
 
-def _tcp(text: str) -> str | None:
-    return None if text.lower() in ("off", "none") else text
+def _tcp(items: list[str] | None) -> str | list[str] | None:
+    """The --tcp flags in order: "off" drops the ports given before it (and the defaults)."""
+    if not items:
+        return "default"
+    ports: list[str] = []
+    for item in items:
+        if item.lower() in ("off", "none"):
+            ports = []
+        else:
+            ports.append(item)
+    return ports or None
 
 
-def _apply_params(firmware: Firmware, items: list[str]) -> None:
+def make_firmware(autopilot: str, vehicle: SimVehicle, *, manual_control: bool = False,
+                  guidance_extension: bool = False) -> FirmwareBase:
+    """The firmware of a personality (px4 | ardupilot) around a vehicle."""
+    if autopilot == "ardupilot":
+        if guidance_extension:
+            raise ConfigError("--guidance-extension: only with --autopilot px4")
+        from sim_vehicle.ardupilot_firmware import ArduPlaneFirmware
+
+        return ArduPlaneFirmware(vehicle, manual_control=manual_control)
+    from sim_vehicle.px4_firmware import Px4Firmware
+
+    return Px4Firmware(vehicle, manual_control=manual_control,
+                       guidance_extension=guidance_extension)
+
+
+def _apply_params(firmware: FirmwareBase, items: list[str]) -> None:
     for item in items:
         name, sep, value = item.partition("=")
         try:
@@ -130,19 +168,26 @@ def _serve(args: argparse.Namespace, params: AirframeParams, wind: WindModel,
 
     sysid = _check_mavlink_args(args)
     origin = parse_home(args.home)
-    firmware = Firmware(SimVehicle(params, wind, dt=args.dt, seed=args.seed, sensors=sensors))
+    vehicle = SimVehicle(params, wind, dt=args.dt, seed=args.seed, sensors=sensors)
+    firmware = make_firmware(args.autopilot, vehicle,
+                             manual_control=args.manual_control == "present",
+                             guidance_extension=args.guidance_extension)
+    if hasattr(firmware, "home_alt_msl_m"):
+        firmware.home_alt_msl_m = origin.alt_msl_m
     _apply_params(firmware, args.param)
-    urls = server_endpoints(args.instance, args.out, _tcp(args.tcp))
+    urls = server_endpoints(args.instance, args.out, _tcp(args.tcp), args.autopilot)
     endpoint = VehicleEndpoint.open(firmware, urls, system_id=sysid, origin=origin,
                                     tlog_path=args.tlog)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     s = firmware.state
-    print(f"fw-sim: sysid {sysid} compid 1, PX4 flapping-wing airborne {firmware.mode} armed at "
+    print(f"fw-sim: sysid {sysid} compid 1, {firmware.label} flapping-wing airborne "
+          f"{firmware.mode} armed at "
           f"{s.altitude_m:.0f} m over {origin.lat_deg:.6f},{origin.lon_deg:.6f},"
           f"{origin.alt_msl_m:g}; endpoints {' '.join(endpoint.link.urls)}; "
-          f"speedup {args.speedup:g}x", flush=True)
+          f"speedup {args.speedup:g}x; manual control {args.manual_control}"
+          f"{'; guidance extension on' if args.guidance_extension else ''}", flush=True)
     try:
         summary = endpoint.run(speedup=args.speedup, duration_s=args.duration, stop=stop)
     finally:

@@ -1,6 +1,8 @@
-"""COMMAND_LONG / COMMAND_INT as the emulated PX4 firmware answers them.
+"""COMMAND_LONG / COMMAND_INT as the emulated firmware answers them.
 
-Supported, each answered by one COMMAND_ACK:
+Shared by both personalities, each answered by one COMMAND_ACK (the PX4 personality's
+set-mode and RTL are the defaults; the ArduPlane personality replaces them with its own
+handlers, passed as `extra`, see sim_vehicle.ardupilot_protocol):
     400 COMPONENT_ARM_DISARM   param1 1/0, param2 21196 forces (disarm in flight needs it)
     176 DO_SET_MODE            PX4 custom mode (param1 flags, param2 main, param3 sub)
      20 NAV_RETURN_TO_LAUNCH   -> AUTO_RTL
@@ -24,8 +26,12 @@ from mavlink_bridge import autopilot_messages as am
 from mavlink_bridge import ids, px4
 from mavlink_bridge.errors import ConfigError
 from mavlink_bridge.messages import Message
-from sim_vehicle.firmware import Firmware
+from sim_vehicle.firmware import FirmwareBase
 from sim_vehicle.streams import StreamScheduler
+
+CommandHandler = Callable[[Sequence[float], "Message | None"], "CommandOutcome"]
+"""A personality's handler: the seven params and the COMMAND_LONG/_INT itself (None when
+the command comes from a SET_MODE message)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,8 +56,8 @@ class CommandServer:
     """Turns one command (number and its seven params) into firmware calls."""
 
     def __init__(
-        self, firmware: Firmware, streams: StreamScheduler, requestable: Iterable[str],
-        now_s: Callable[[], float],
+        self, firmware: FirmwareBase, streams: StreamScheduler, requestable: Iterable[str],
+        now_s: Callable[[], float], extra: dict[int, CommandHandler] | None = None,
     ) -> None:
         self.firmware, self.streams, self._now = firmware, streams, now_s
         self.requestable = frozenset(requestable)
@@ -67,13 +73,20 @@ class CommandServer:
             ids.MAV_CMD_REQUEST_MESSAGE: self._request_message,
             am.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._capabilities,
         }
+        self._extra = dict(extra or {})
 
-    def handle(self, command: int, params: Sequence[float]) -> CommandOutcome:
-        handler = self._table.get(int(command))
-        if handler is None:
+    def handle(self, command: int, params: Sequence[float],
+               msg: Message | None = None) -> CommandOutcome:
+        extra = self._extra.get(int(command))
+        if extra is not None:
+            outcome = extra(params, msg)
+        else:
+            handler = self._table.get(int(command))
+            outcome = (CommandOutcome(ids.MAV_RESULT_UNSUPPORTED) if handler is None
+                       else handler(params))
+        if outcome.result == ids.MAV_RESULT_UNSUPPORTED:
             self.unsupported += 1
-            return CommandOutcome(ids.MAV_RESULT_UNSUPPORTED)
-        return handler(params)
+        return outcome
 
     def _message_name(self, value: float) -> str | None:
         return self._names.get(int(value)) if math.isfinite(value) else None
@@ -82,7 +95,9 @@ class CommandServer:
         if p[0] not in (0.0, 1.0):
             return _denied(f"arm: param1 {p[0]:g} is not 0 or 1")
         ok, reason = self.firmware.arm(p[0] == 1.0, force=p[1] == ids.ARM_FORCE_MAGIC)
-        return _ok() if ok else _denied(reason)
+        if ok:
+            return _ok()
+        return CommandOutcome(self.firmware.disarm_refused_result, text=reason)
 
     def _set_mode(self, p: Sequence[float]) -> CommandOutcome:
         if not all(math.isfinite(v) for v in p[:3]):

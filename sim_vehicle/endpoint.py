@@ -1,4 +1,6 @@
-"""fw-sim's MAVLink face: the emulated firmware behind an endpoint that looks like PX4.
+"""fw-sim's MAVLink face: the emulated firmware behind an endpoint that looks like PX4
+or ArduPlane (the firmware's personality picks the HEARTBEAT, the message handlers and
+the command table; sim_vehicle.ardupilot_protocol holds ArduPlane's).
 
 One loop, one thread, sim time throughout. Each step (`tick`): take what arrived since
 the last step (setpoints, commands, parameter and time requests) and act on it, step
@@ -13,10 +15,12 @@ jitter) is an overrun: it runs at once, without sleeping, to catch up. More than
 MAX_LAG_S behind, the schedule restarts from now (a resync) instead of racing through
 the backlog.
 
-Setpoints (SET_POSITION_TARGET_LOCAL_NED -> guidance interface, SET_ATTITUDE_TARGET ->
-attitude interface) must be addressed to this system (component ours or 0); others,
-non-finite or out-of-range ones and unsupported frames/type_masks are rejected with a
-reason code, counted, and reported by the firmware's rate-limited STATUSTEXT.
+PX4 setpoints (SET_POSITION_TARGET_LOCAL_NED -> setpoints.decode_local_ned,
+SET_ATTITUDE_TARGET -> setpoints.decode_attitude_target) must be addressed to this
+system (component ours or 0); others, non-finite or out-of-range ones and unsupported
+frames/type_masks are rejected with a reason code, counted, and reported by the
+firmware's rate-limited STATUSTEXT. Every HEARTBEAT from another system is handed to
+the firmware (ArduPlane's GCS failsafe watches SYSID_MYGCS's).
 """
 
 from __future__ import annotations
@@ -28,17 +32,17 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from mavlink_bridge import autopilot_messages as am
-from mavlink_bridge import ids, px4, setpoints, telemetry
+from mavlink_bridge import ids, setpoints, telemetry
 from mavlink_bridge.commands import command_ack
 from mavlink_bridge.errors import ConfigError
 from mavlink_bridge.identity import server_urls
 from mavlink_bridge.link import Link
 from mavlink_bridge.messages import Message
-from mavlink_bridge.setpoints import SetpointLimits, SetpointRejected, VelocityClimb
+from mavlink_bridge.setpoints import SetpointLimits, SetpointRejected
 from mavlink_bridge.telemetry import GeoOrigin
 from mavlink_bridge.vocabulary import AttitudeCommand, GuidanceCommand, VehicleState
 from sim_vehicle.command_protocol import CommandServer
-from sim_vehicle.firmware import Firmware
+from sim_vehicle.firmware import FirmwareBase
 from sim_vehicle.param_protocol import ParamServer
 from sim_vehicle.streams import StreamScheduler
 
@@ -52,20 +56,31 @@ PX4_SITL_HOME = GeoOrigin()
 """Messages sent only on request (besides every stream)."""
 
 
+ARDUPILOT_TCP_PORTS = (5760, 5762, 5763)
+"""ArduPilot SITL's SERIAL0, SERIAL1, SERIAL2 (each + 10 N for instance N)."""
+
+
 def server_endpoints(
-    instance: int = 0, out_urls: Sequence[str] | None = None, tcp: str | None = "default"
+    instance: int = 0, out_urls: Sequence[str] | None = None,
+    tcp: str | Sequence[str] | None = "default", autopilot: str = "px4",
 ) -> list[str]:
-    """The endpoints of instance N, as PX4 SITL lays them out.
+    """The endpoints of instance N, as PX4 SITL (or ArduPilot SITL) lays them out.
 
     out_urls replace the two UDP defaults (14550 and 14540 + N); tcp is "default"
-    (tcpin 0.0.0.0:5760 + 10 N), a HOST:PORT to serve instead, or None for no TCP.
+    (PX4: tcpin 0.0.0.0:5760 + 10 N; ArduPlane: 5760, 5762 and 5763 + 10 N), one
+    HOST:PORT or a list of them to serve instead, or None for no TCP.
     """
     defaults = server_urls(instance)
     urls = list(out_urls) if out_urls else defaults[:2]
     if tcp == "default":
-        urls.append(defaults[2])
-    elif tcp is not None:
+        if autopilot == "ardupilot":
+            urls += [f"tcpin:0.0.0.0:{p + 10 * instance}" for p in ARDUPILOT_TCP_PORTS]
+        else:
+            urls.append(defaults[2])
+    elif isinstance(tcp, str):
         urls.append(f"tcpin:{tcp}")
+    elif tcp is not None:
+        urls += [f"tcpin:{t}" for t in tcp]
     return urls
 
 
@@ -104,7 +119,7 @@ class VehicleEndpoint:
     """A Firmware served over a Link with the identity of that link (sysid, compid)."""
 
     def __init__(
-        self, firmware: Firmware, link: Link, *, origin: GeoOrigin = PX4_SITL_HOME,
+        self, firmware: FirmwareBase, link: Link, *, origin: GeoOrigin = PX4_SITL_HOME,
         unix_epoch_s: float | None = None,
     ) -> None:
         self.firmware, self.link, self.origin = firmware, link, origin
@@ -112,11 +127,10 @@ class VehicleEndpoint:
         self.unix_epoch_s = time.time() if unix_epoch_s is None else unix_epoch_s
         self.streams = StreamScheduler(firmware.vehicle.dt, start_s=firmware.state.time_s)
         self.params = ParamServer(firmware)
-        self.commands = CommandServer(firmware, self.streams, REQUESTABLE, self._now)
         self.steps = self.overruns = self.resyncs = self.commands_handled = 0
         self.load = 0.0
         self._text_id = 0
-        self._hb_key: tuple[str, bool] | None = None
+        self._hb_key: tuple[str, bool, bool] | None = None
         self._encoders: dict[str, Callable[[], Message | None]] = self._make_encoders()
         self._handlers: dict[str, Callable[[Message], None]] = {
             "SET_POSITION_TARGET_LOCAL_NED": self._on_setpoint,
@@ -129,19 +143,28 @@ class VehicleEndpoint:
             "PARAM_SET": self._on_param,
             "TIMESYNC": self._on_timesync,
             "MISSION_REQUEST_LIST": self._on_mission_list,
+            "HEARTBEAT": self._on_heartbeat,
         }
+        extra_commands = {}
+        if firmware.personality == "ardupilot":
+            from sim_vehicle.ardupilot_protocol import ArduPlaneFace
+
+            face = ArduPlaneFace(self)
+            self._handlers.update(face.handlers)
+            extra_commands = face.commands
+        self.commands = CommandServer(firmware, self.streams, REQUESTABLE, self._now,
+                                      extra_commands)
         self._sync_heartbeat()
 
     @classmethod
     def open(
-        cls, firmware: Firmware, urls: Sequence[str], *, system_id: int = 1,
+        cls, firmware: FirmwareBase, urls: Sequence[str], *, system_id: int = 1,
         origin: GeoOrigin = PX4_SITL_HOME, tlog_path: str | None = None,
     ) -> VehicleEndpoint:
         """Open the link (LinkError naming a URL that cannot be opened) and serve it."""
-        mode, armed = firmware.mode, firmware.armed
         link = Link.open_server(
             list(urls), source_system=system_id, source_component=ids.MAV_COMP_ID_AUTOPILOT1,
-            heartbeat=px4.vehicle_heartbeat(mode, armed), tlog_path=tlog_path,
+            heartbeat=firmware.heartbeat(), tlog_path=tlog_path,
         )  # fmt: skip
         return cls(firmware, link, origin=origin)
 
@@ -167,7 +190,8 @@ class VehicleEndpoint:
             while events:
                 severity, text = events.popleft()
                 self._statustext(severity, text)
-            if (self.firmware.mode, self.firmware.armed) != self._hb_key:
+            fw = self.firmware
+            if (fw.mode, fw.armed, fw.terminated) != self._hb_key:
                 self._sync_heartbeat()
         return state
 
@@ -183,9 +207,8 @@ class VehicleEndpoint:
 
     def _sync_heartbeat(self) -> None:
         fw = self.firmware
-        self._hb_key = (fw.mode, fw.armed)
-        status = ids.MAV_STATE_ACTIVE if fw.armed else ids.MAV_STATE_STANDBY
-        spec = px4.vehicle_heartbeat(fw.mode, fw.armed, system_status=status)
+        self._hb_key = (fw.mode, fw.armed, fw.terminated)
+        spec = fw.heartbeat()
         self.link.set_heartbeat(spec)
         self.link.send(am.heartbeat_message(spec))
 
@@ -215,10 +238,7 @@ class VehicleEndpoint:
         }
 
     def _throttle(self) -> float:
-        v = self.firmware.vehicle
-        p = v.params
-        return (v.actuators.flap_freq_hz - p.flap_freq_min_hz) / (
-            p.flap_freq_max_hz - p.flap_freq_min_hz)
+        return self.firmware.throttle()
 
     def _attitude_target(self) -> Message:
         """The inner loop's attitude setpoint (commanded, or from the guidance loops)."""
@@ -242,40 +262,32 @@ class VehicleEndpoint:
         system_ok = system == self.system_id or (broadcast_ok and system == 0)
         return system_ok and component in (0, self.component_id)
 
+    def limits(self) -> SetpointLimits:
+        lo, hi = self.firmware.airspeed_limits()
+        return SetpointLimits(airspeed_min_mps=lo, airspeed_max_mps=hi)
+
     def _on_setpoint(self, msg: Message) -> None:
+        """A PX4 setpoint: decoded, checked, handed to the firmware or rejected."""
         fw = self.firmware
         if not self._addressed(msg, broadcast_ok=False):
             fw.on_setpoint_rejected(
                 f"target {msg.target_system}/{msg.target_component} is not "
                 f"{self.system_id}/{self.component_id}", "target")
             return
-        p = fw.params
-        limits = SetpointLimits(airspeed_min_mps=p["FW_AIRSPD_MIN"],
-                                airspeed_max_mps=p["FW_AIRSPD_MAX"])
         try:
-            command = setpoints.decode_setpoint(msg, limits)
-            if isinstance(command, VelocityClimb):
-                command = self._climb_target(command)
-                setpoints.check_guidance(command, limits)
-            fw.on_setpoint(command)
+            if msg.get_type() == "SET_ATTITUDE_TARGET":
+                command = setpoints.decode_attitude_target(msg, self.limits())
+            else:
+                command = setpoints.decode_local_ned(msg, self.limits())
+            fw.on_setpoint(command, type_mask=int(msg.type_mask))  # type: ignore[attr-defined]
         except SetpointRejected as exc:
             fw.on_setpoint_rejected(exc.reason, exc.code)
         except ConfigError as exc:
             fw.on_setpoint_rejected(str(exc), "out_of_range")
 
-    def _climb_target(self, sp: VelocityClimb) -> GuidanceCommand:
-        """A velocity setpoint with climb as the inner loop's guidance command: the
-        altitude target moves at the climb rate from the last accepted setpoint's
-        altitude; it starts from the vehicle's altitude outside OFFBOARD, after a gap
-        longer than the setpoint timeout or after an attitude setpoint."""
-        fw = self.firmware
-        last, since = fw.setpoint, fw.state.time_s - fw.setpoint_time_s
-        if (fw.mode == "OFFBOARD" and isinstance(last, GuidanceCommand)
-                and since <= fw.params["COM_OF_LOSS_T"]):
-            altitude = last.altitude_m + sp.climb_mps * since
-        else:
-            altitude = fw.state.altitude_m
-        return GuidanceCommand(sp.airspeed_mps, sp.course_rad, altitude)
+    def _on_heartbeat(self, msg: Message) -> None:
+        if msg.get_srcSystem() != self.system_id:
+            self.firmware.on_heartbeat(msg.get_srcSystem())
 
     def _on_command(self, msg: Message) -> None:
         if not self._addressed(msg):
@@ -287,7 +299,7 @@ class VehicleEndpoint:
         else:
             params = (msg.param1, msg.param2, msg.param3, msg.param4,
                       msg.param5, msg.param6, msg.param7)
-        outcome = self.commands.handle(msg.command, params)
+        outcome = self.commands.handle(msg.command, params, msg)
         command_ack(self.link, msg, outcome.result)
         if outcome.text:
             self._statustext(ids.MAV_SEVERITY_WARNING, outcome.text)
@@ -295,6 +307,13 @@ class VehicleEndpoint:
             self._send_named(name)
         for reply in outcome.reply:
             self.link.send(reply)
+
+    def statustext(self, severity: int, text: str) -> None:
+        """Send one STATUSTEXT now (for the personality's message handlers)."""
+        self._statustext(severity, text)
+
+    def addressed(self, msg: Message, *, broadcast_ok: bool = True) -> bool:
+        return self._addressed(msg, broadcast_ok=broadcast_ok)
 
     def _on_set_mode(self, msg: Message) -> None:
         """SET_MODE (11): PX4 turns it into DO_SET_MODE with the custom mode unpacked."""

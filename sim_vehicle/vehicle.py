@@ -11,9 +11,9 @@ import math
 from dataclasses import dataclass
 
 from mavlink_bridge.errors import ConfigError
-from mavlink_bridge.vocabulary import AttitudeCommand, GuidanceCommand, VehicleState
+from mavlink_bridge.vocabulary import VehicleState
 from sim_vehicle.actuators import Actuators
-from sim_vehicle.autopilot import Autopilot, AutopilotGains
+from sim_vehicle.autopilot import AnyCommand, Autopilot, AutopilotGains
 from sim_vehicle.dynamics import Dynamics, body_to_ned
 from sim_vehicle.params import AirframeParams
 from sim_vehicle.sensors import Sensors, SensorSpec
@@ -101,7 +101,7 @@ class SimVehicle:
         self._update_air_data()
         return self.state()
 
-    def step(self, command: GuidanceCommand | AttitudeCommand) -> VehicleState:
+    def step(self, command: AnyCommand) -> VehicleState:
         """Advance one dt under `command`; return the state the autopilot reports."""
         x = self.x
         vn, ve, _ = self._vel

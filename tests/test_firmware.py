@@ -1,4 +1,4 @@
-"""The emulated firmware: offboard entry rule, setpoint-loss failsafe, params, arming."""
+"""The emulated PX4 firmware: offboard entry rule, setpoint-loss failsafe, params, arming."""
 
 from __future__ import annotations
 
@@ -7,8 +7,10 @@ import math
 import pytest
 
 from mavlink_bridge.errors import ConfigError
+from mavlink_bridge.setpoints import PathSetpoint
 from mavlink_bridge.vocabulary import GuidanceCommand
 from sim_vehicle.firmware import Firmware
+from sim_vehicle.px4_firmware import Px4Firmware
 from sim_vehicle.vehicle import SimVehicle
 
 
@@ -17,7 +19,7 @@ def fw() -> Firmware:
     return Firmware(SimVehicle())
 
 
-def _run(fw: Firmware, seconds: float, setpoint: GuidanceCommand | None = None,
+def _run(fw: Firmware, seconds: float, setpoint: object = None,
          every_s: float = 0.1) -> None:
     steps_between = round(every_s / fw.vehicle.dt)
     for k in range(round(seconds / fw.vehicle.dt)):
@@ -36,40 +38,42 @@ def test_starts_armed_in_loiter_and_loiters_level(fw: Firmware) -> None:
     assert abs(s.altitude_m - 120.0) < 2.0
 
 
-def test_offboard_refused_without_stream_then_accepted(fw: Firmware) -> None:
+def _path_here(fw: Firmware, course: float, alt: float = 120.0) -> PathSetpoint:
+    """The companion's path setpoint: through the vehicle, along the course."""
+    s = fw.state
+    return PathSetpoint(s.north_m, s.east_m, alt, 25.0 * math.cos(course),
+                        25.0 * math.sin(course))
+
+
+def test_offboard_refused_without_a_recent_setpoint_then_accepted_after_one(fw) -> None:
     ok, reason = fw.set_mode("OFFBOARD")
-    assert not ok and "stream" in reason and fw.mode == "AUTO_LOITER"
-    sp = GuidanceCommand(25.0, 0.5, 125.0)
-    _run(fw, 0.8, sp)
-    assert not fw.set_mode("OFFBOARD")[0]  # not yet > 1 s
-    _run(fw, 0.6, sp)
-    assert fw.set_mode("OFFBOARD") == (True, "")
-    _run(fw, 20.0, sp)
-    assert abs(fw.state.course_rad - 0.5) < math.radians(3.0)
-
-
-def test_slow_stream_does_not_allow_offboard(fw: Firmware) -> None:
-    _run(fw, 3.0, GuidanceCommand(25.0, 0.0, 120.0), every_s=0.6)  # 1.7 Hz
+    assert not ok and "COM_OF_LOSS_T" in reason and fw.mode == "AUTO_LOITER"
+    assert any("no setpoint stream" in t for _, t in fw.events)
+    fw.on_setpoint(_path_here(fw, 0.5))
+    _run(fw, 1.05)  # older than COM_OF_LOSS_T (1 s)
     assert not fw.set_mode("OFFBOARD")[0]
+    fw.on_setpoint(_path_here(fw, 0.5))  # one setpoint, then OFFBOARD at once
+    assert fw.set_mode("OFFBOARD") == (True, "")
 
 
 def test_setpoint_loss_falls_back_to_loiter_within_timeout(fw: Firmware) -> None:
     sp = GuidanceCommand(26.0, 1.0, 120.0)
-    _run(fw, 2.0, sp)
+    fw.on_setpoint(sp)
     assert fw.set_mode("OFFBOARD")[0]
     _run(fw, 5.0, sp)
     lost_at = fw.setpoint_time_s
     alt_at_loss = fw.state.altitude_m
     while fw.mode == "OFFBOARD":
         fw.step()
-    assert fw.state.time_s - lost_at <= 1.5
+    assert 1.0 < fw.state.time_s - lost_at <= 1.02
     assert fw.counters.offboard_losses == 1
     assert any("lost" in text for _, text in fw.events)
     _run(fw, 30.0)
     assert abs(fw.state.altitude_m - alt_at_loss) < 5.0
 
 
-def test_rejections_are_counted_and_last_valid_setpoint_stays(fw: Firmware) -> None:
+def test_rejections_are_counted_and_last_valid_setpoint_stays() -> None:
+    fw = Px4Firmware(SimVehicle(), guidance_extension=True)  # |v| is an airspeed only there
     good = GuidanceCommand(25.0, 0.2, 120.0)
     fw.on_setpoint(good)
     fw.on_setpoint_rejected("vx is NaN")
@@ -96,10 +100,11 @@ def test_disarm_in_flight_needs_force(fw: Firmware) -> None:
     assert fw.arm(False, force=True)[0] and not fw.armed
 
 
-def test_rtl_heads_home(fw: Firmware) -> None:
+def test_rtl_heads_home() -> None:
+    fw = Px4Firmware(SimVehicle(), guidance_extension=True)
     sp = GuidanceCommand(25.0, 0.0, 120.0)
-    _run(fw, 2.0, sp)
-    fw.set_mode("OFFBOARD")
+    fw.on_setpoint(sp)
+    assert fw.set_mode("OFFBOARD")[0]
     _run(fw, 20.0, sp)
     far = math.hypot(fw.state.north_m, fw.state.east_m)
     assert fw.set_mode("AUTO_RTL")[0]
@@ -118,7 +123,8 @@ def test_loiter_is_centred_on_the_point_and_radius_change_keeps_the_centre(fw: F
     assert abs(math.hypot(fw.state.north_m, fw.state.east_m) - 300.0) < 5.0
 
 
-def test_a_100_hz_stream_allows_offboard(fw: Firmware) -> None:
-    _run(fw, 1.3, GuidanceCommand(25.0, 0.0, 120.0), every_s=0.01)  # a sample every step
+def test_a_100_hz_stream_keeps_offboard(fw: Firmware) -> None:
+    fw.on_setpoint(_path_here(fw, 0.0))
     assert fw.set_mode("OFFBOARD") == (True, "")
-    assert len(fw._stream.times) <= 152  # pruned to the last 1.5 s
+    _run(fw, 3.0, GuidanceCommand(25.0, 0.0, 120.0), every_s=0.01)  # a sample every step
+    assert fw.mode == "OFFBOARD" and fw.counters.offboard_losses == 0

@@ -208,9 +208,14 @@ def test_modes_commands_params_and_time(procs):
     gcs.conn.set_mode("RTL")  # pymavlink's PX4 path: DO_SET_MODE from px4_map
     assert gcs.ack(ids.MAV_CMD_DO_SET_MODE) == ids.MAV_RESULT_ACCEPTED
     assert gcs.pump(3.0, lambda: gcs.conn.flightmode == "RTL")
+    mark = gcs.mark()
     altctl = px4.encode_custom_mode("ALTCTL")  # SET_MODE (11), as older MAVProxy sends it
     gcs.conn.mav.set_mode_send(1, ids.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, altctl)
-    assert gcs.pump(3.0, lambda: gcs.conn.flightmode == "ALTCTL")
+    refused = gcs.first("STATUSTEXT", lambda m: "ALTCTL refused" in m.text, since=mark)
+    assert "no manual control" in refused.text and gcs.conn.flightmode == "RTL"
+    mission = px4.encode_custom_mode("AUTO_MISSION")
+    gcs.conn.mav.set_mode_send(1, ids.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mission)
+    assert gcs.pump(3.0, lambda: gcs.conn.flightmode == "MISSION")
     gcs.conn.set_mode("LOITER")
     assert gcs.pump(3.0, lambda: gcs.conn.flightmode == "LOITER")
     assert gcs.command(ids.MAV_CMD_COMPONENT_ARM_DISARM, 0.0) == ids.MAV_RESULT_DENIED  # in air
@@ -239,17 +244,17 @@ def test_modes_commands_params_and_time(procs):
     assert gcs.ack(am.MAV_CMD_DO_CHANGE_SPEED) == ids.MAV_RESULT_ACCEPTED
     # parameters, as QGroundControl / MAVProxy fetch them
     gcs.conn.mav.param_request_list_send(1, 1)
-    assert gcs.pump(3.0, lambda: len(gcs.msgs["PARAM_VALUE"]) >= 21)
+    assert gcs.pump(3.0, lambda: len(gcs.msgs["PARAM_VALUE"]) >= 22)
     gcs.pump(0.3)
     values = gcs.msgs["PARAM_VALUE"]
     count = values[0].param_count
-    assert count == 21 and len(values) == count
+    assert count == 22 and len(values) == count
     assert sorted(v.param_index for v in values) == list(range(count))
     by_name = {v.param_id: v.param_value for v in values}
     assert by_name["COM_OF_LOSS_T"] == 1.0 and by_name["FW_AIRSPD_TRIM"] == 22.0
     gcs.conn.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", 2.5, am.MAV_PARAM_TYPE_REAL32)
     echo = gcs.first("PARAM_VALUE", lambda m: m.param_id == "COM_OF_LOSS_T")
-    assert echo.param_value == 2.5 and echo.param_count == 21
+    assert echo.param_value == 2.5 and echo.param_count == 22
     mark = gcs.mark()
     gcs.conn.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", -4.0, am.MAV_PARAM_TYPE_REAL32)
     assert gcs.first("PARAM_VALUE", lambda m: m.param_id == "COM_OF_LOSS_T").param_value == 2.5
@@ -282,7 +287,8 @@ def _bad_setpoints(good: GuidanceCommand) -> list[tuple[str, object]]:
 
 
 def test_offboard_entry_bad_setpoints_and_setpoint_loss(procs):
-    sim, comp = start(procs, "--speedup", "5", companion=True)
+    """With the emulator's extension, where 3555 steers (a PX4 fixed-wing's does not)."""
+    sim, comp = start(procs, "--speedup", "5", "--guidance-extension", companion=True)
     good = GuidanceCommand(24.0, 1.0, 125.0)
     sent = collections.Counter()
     stream = {"cmd": good, "next": 0.0, "on": True, "bad": [], "last_s": 0.0}
@@ -340,6 +346,34 @@ def test_offboard_entry_bad_setpoints_and_setpoint_loss(procs):
     assert summary_number(sim.stdout, r"accepted (\d+)") == sent["good"]
     assert summary_number(sim.stdout, r"non_finite (\d+)") == 4
     assert summary_number(sim.stdout, r"offboard losses (\d+)") == 1
+
+
+def test_px4_one_setpoint_then_offboard_and_velocity_only_said_once(procs):
+    sim, comp = start(procs, "--speedup", "5", companion=True)
+    comp.wait_sim(0.5)
+    lpn = comp.msgs["LOCAL_POSITION_NED"][-1]
+    path = GuidanceCommand(25.0, 0.0, 120.0)
+    comp.conn.mav.send(setpoints.encode_path(path, lpn.x, lpn.y, VEHICLE))
+    comp.conn.set_mode("OFFBOARD")  # right after ONE setpoint, as MAVSDK's start() does
+    assert comp.ack(ids.MAV_CMD_DO_SET_MODE) == ids.MAV_RESULT_ACCEPTED
+    mark = comp.mark()
+    velocity = GuidanceCommand(25.0, math.pi / 2, 120.0)
+    stream = {"next": 0.0}
+
+    def send_due() -> None:
+        if comp.sim_s >= stream["next"]:
+            comp.conn.mav.send(setpoints.encode_guidance(velocity, VEHICLE))
+            stream["next"] = comp.sim_s + 0.1
+
+    comp.on_tick = send_due
+    comp.wait_sim(4.0)
+    assert comp.mode() == "OFFBOARD"
+    texts = "".join(m.text for m in comp.msgs["STATUSTEXT"][mark.get("STATUSTEXT", 0):])
+    assert texts.count("offboard: type_mask 3555 steers nothing on a PX4 fixed-wing "
+                       "(velocity without position)") == 1, texts  # in 50-char chunks
+    last = comp.msgs["LOCAL_POSITION_NED"][-1]
+    assert abs(math.degrees(math.atan2(last.vy, last.vx))) < 20.0  # not towards 90 deg
+    assert sim.stop() == 0, sim.stderr
 
 
 def test_speedup_10_runs_ten_times_real_time_and_stops_after_duration(procs, tmp_path):

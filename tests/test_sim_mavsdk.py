@@ -1,7 +1,9 @@
 """MAVSDK (the native v4 binding) takes fw-sim for a PX4 vehicle: it connects, reads
-mode, armed state, position and attitude, switches modes and flies offboard with its
-own velocity setpoints. fw-sim runs as a subprocess at real time (MAVSDK's timers are
-wall-clock), over UDP on 127.0.0.1."""
+mode, armed state, position and attitude, switches modes and flies offboard as a PX4
+fixed-wing allows: attitude (set_attitude, start() right after ONE setpoint) and
+position + velocity (set_position_velocity_ned, the path mode); its velocity-only
+setpoints (set_velocity_ned) keep OFFBOARD alive but steer nothing. fw-sim runs as a
+subprocess at real time (MAVSDK's timers are wall-clock), over UDP on 127.0.0.1."""
 
 from __future__ import annotations
 
@@ -16,7 +18,12 @@ from tests.zenoh_support import cli
 
 mavsdk = pytest.importorskip("mavsdk")
 from mavsdk.plugins.action.action import Action  # noqa: E402
-from mavsdk.plugins.offboard.offboard import Offboard, VelocityNedYaw  # noqa: E402
+from mavsdk.plugins.offboard.offboard import (  # noqa: E402
+    Attitude,
+    Offboard,
+    PositionNedYaw,
+    VelocityNedYaw,
+)
 from mavsdk.plugins.telemetry.telemetry import FlightMode, Telemetry  # noqa: E402
 
 pytestmark = pytest.mark.flaky(reruns=2)  # real time on a shared machine
@@ -47,6 +54,15 @@ def _mode_becomes(telemetry: Telemetry, mode: FlightMode, timeout_s: float = 3.0
     return wait_until(lambda: telemetry.flight_mode() == mode, timeout_s, poll_s=0.05)
 
 
+def _course_deg(tel: Telemetry) -> float:
+    v = tel.position_velocity_ned().velocity
+    return math.degrees(math.atan2(v.east_m_s, v.north_m_s))
+
+
+def _err_deg(a: float, b: float) -> float:
+    return abs((a - b + 180.0) % 360.0 - 180.0)
+
+
 def test_mavsdk_sees_mode_armed_position_and_attitude(vehicle):
     tel = Telemetry(vehicle)
     assert _mode_becomes(tel, FlightMode.HOLD)  # AUTO_LOITER after the hand launch
@@ -70,27 +86,54 @@ def test_mavsdk_switches_modes(vehicle):
     assert _mode_becomes(tel, FlightMode.HOLD)
 
 
-def test_mavsdk_flies_offboard_with_velocity_setpoints(vehicle):
-    """Offboard.set_velocity_ned (type_mask 2503): north 25, east 5, climbing 1 m/s."""
+def test_mavsdk_offboard_attitude_after_one_setpoint(vehicle):
+    """Offboard.set_attitude once, then start() at once (MAVSDK's own order)."""
     tel, offboard = Telemetry(vehicle), Offboard(vehicle)
-    setpoint = VelocityNedYaw(25.0, 5.0, -1.0, 0.0)
-    for _ in range(15):  # PX4's rule: a stream of > 1 s at >= 2 Hz before OFFBOARD
-        offboard.set_velocity_ned(setpoint)
+    offboard.set_attitude(Attitude(20.0, 5.0, 0.0, 0.55))
+    offboard.start()  # MAVSDK keeps resending the setpoint at 20 Hz
+    assert _mode_becomes(tel, FlightMode.OFFBOARD)
+    assert wait_until(lambda: abs(tel.attitude_euler().roll_deg - 20.0) < 2.0, 4.0,
+                      poll_s=0.05)
+    time.sleep(1.0)
+    assert tel.attitude_euler().roll_deg == pytest.approx(20.0, abs=2.0)
+    offboard.stop()  # MAVSDK hands back with HOLD
+    assert _mode_becomes(tel, FlightMode.HOLD)
+
+
+def _path_setpoint(tel: Telemetry, course_deg: float):
+    p = tel.position_velocity_ned().position
+    c = math.radians(course_deg)
+    return (PositionNedYaw(p.north_m, p.east_m, -120.0, course_deg),
+            VelocityNedYaw(20.0 * math.cos(c), 20.0 * math.sin(c), 0.0, course_deg))
+
+
+def _fly_path(offboard: Offboard, tel: Telemetry, course_deg: float, seconds: float) -> None:
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        offboard.set_position_velocity_ned(*_path_setpoint(tel, course_deg))
         time.sleep(0.1)
+
+
+def test_mavsdk_path_steers_and_velocity_only_steers_nothing(vehicle):
+    """set_position_velocity_ned flies the path; set_velocity_ned (type_mask 2503) 90 deg
+    away then changes nothing: the course stays, OFFBOARD stays."""
+    tel, offboard = Telemetry(vehicle), Offboard(vehicle)
+    course = round(_course_deg(tel))
+    offboard.set_position_velocity_ned(*_path_setpoint(tel, course))
     offboard.start()
     assert _mode_becomes(tel, FlightMode.OFFBOARD)
-    alt0 = tel.position().relative_altitude_m
-    deadline = time.monotonic() + 10.0
+    _fly_path(offboard, tel, course, 6.0)
+    assert _err_deg(_course_deg(tel), course) < 5.0
+    away = course + 90.0
+    offboard.set_velocity_ned(VelocityNedYaw(25.0 * math.cos(math.radians(away)),
+                                             25.0 * math.sin(math.radians(away)), 0.0, away))
+    deadline = time.monotonic() + 5.0
     while time.monotonic() < deadline:
-        offboard.set_velocity_ned(setpoint)
+        assert _err_deg(_course_deg(tel), away) > 45.0
         time.sleep(0.1)
-    v = tel.position_velocity_ned().velocity
-    climbed = tel.position().relative_altitude_m - alt0
+    assert _err_deg(_course_deg(tel), course) < 10.0
     assert tel.flight_mode() == FlightMode.OFFBOARD
-    assert math.degrees(math.atan2(v.east_m_s, v.north_m_s)) == pytest.approx(
-        math.degrees(math.atan2(5.0, 25.0)), abs=4.0)  # the commanded course
-    assert math.hypot(v.north_m_s, v.east_m_s) == pytest.approx(25.5, abs=1.5)
-    assert -v.down_m_s == pytest.approx(1.0, abs=0.4)
-    assert 7.0 < climbed < 11.5  # ~1 m/s over the 10 s, from where OFFBOARD began
-    offboard.stop()  # MAVSDK hands back with HOLD
+    _fly_path(offboard, tel, away, 10.0)  # the path mode does turn
+    assert _err_deg(_course_deg(tel), away) < 5.0
+    offboard.stop()
     assert _mode_becomes(tel, FlightMode.HOLD)
