@@ -23,6 +23,7 @@ from mavlink_bridge import autopilot_messages as am
 from mavlink_bridge import ids, px4, setpoints
 from mavlink_bridge.link import Target
 from mavlink_bridge.vocabulary import AttitudeCommand, GuidanceCommand
+from sim_vehicle.endpoint import server_endpoints
 from tests.bridge_support import free_port
 
 # Real-time flights over real sockets: on a shared 2-core machine a run disturbed by
@@ -428,3 +429,46 @@ def test_bad_input_exits_2_with_one_line(tmp_path, make_args, needle):
     assert len(lines) == 1 and needle.format(port=port) in lines[0], r.stderr
     if "127.0.0.1" in needle:
         assert "in use" in lines[0]
+
+
+def test_ardupilot_personality_over_sockets(procs):
+    """mavutil names ArduPlane's modes; three TCP ports; GUIDED_CHANGE_* as COMMAND_INT."""
+    from mavlink_bridge import ardupilot
+
+    tcp_ports = [free_port(socket.SOCK_STREAM) for _ in range(3)]
+    tcp_args = [a for p in tcp_ports for a in ("--tcp", f"127.0.0.1:{p}")]
+    sim, gcs = start(procs, "--autopilot", "ardupilot", "--speedup", "5", *tcp_args)
+    hb = gcs.msgs["HEARTBEAT"][0]
+    assert (hb.type, hb.autopilot, hb.custom_mode) == (1, 3, 12)
+    assert gcs.conn.flightmode == "LOITER" and gcs.conn.motors_armed()
+    gcs.conn.set_mode("GUIDED")  # pymavlink's ArduPilot path (DO_SET_MODE, mode number)
+    assert gcs.ack(ids.MAV_CMD_DO_SET_MODE) == ids.MAV_RESULT_ACCEPTED
+    assert gcs.pump(3.0, lambda: gcs.conn.flightmode == "GUIDED")
+    gcs.conn.mav.set_mode_send(1, ids.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 15)  # SET_MODE
+    assert gcs.ack(ids.dialect.MAVLINK_MSG_ID_SET_MODE) == ids.MAV_RESULT_ACCEPTED
+    assert gcs.command(ids.MAV_CMD_DO_SET_MODE, 1, 19) == ids.MAV_RESULT_FAILED  # QLOITER
+    assert gcs.command(ids.MAV_CMD_GUIDED_CHANGE_HEADING, 0, 90.0, 1.0) == \
+        ids.MAV_RESULT_UNSUPPORTED  # COMMAND_LONG
+    gcs.conn.mav.send(ardupilot.change_course(VEHICLE, math.pi / 2, math.radians(30.0)))
+    assert gcs.ack(ids.MAV_CMD_GUIDED_CHANGE_HEADING) == ids.MAV_RESULT_ACCEPTED
+    gcs.conn.mav.send(ardupilot.change_speed(VEHICLE, 90.0))
+    assert gcs.ack(ids.MAV_CMD_GUIDED_CHANGE_SPEED) == ids.MAV_RESULT_DENIED
+    gcs.wait_sim(20.0)
+    lpn = gcs.msgs["LOCAL_POSITION_NED"][-1]
+    assert math.degrees(math.atan2(lpn.vy, lpn.vx)) == pytest.approx(90.0, abs=3.0)
+    gcs.conn.set_mode("RTL")
+    assert gcs.pump(3.0, lambda: gcs.conn.flightmode == "RTL")
+    gcs.conn.mav.send(ardupilot.change_speed(VEHICLE, 22.0))
+    assert gcs.ack(ids.MAV_CMD_GUIDED_CHANGE_SPEED) == ids.MAV_RESULT_FAILED  # not GUIDED
+    for port in tcp_ports:
+        tcp = Client(f"tcp:127.0.0.1:{port}")
+        procs[1].append(tcp)
+        assert tcp.pump(3.0, lambda t=tcp: len(t.msgs["ATTITUDE"]) >= 5), port
+    assert sim.stop() == 0, sim.stderr
+    assert "ArduPlane flapping-wing airborne LOITER armed" in sim.stdout
+
+
+def test_ardupilot_default_ports_are_sitl_serial_0_1_2():
+    assert server_endpoints(1, ["udpout:127.0.0.1:1"], "default", "ardupilot") == [
+        "udpout:127.0.0.1:1", "tcpin:0.0.0.0:5770", "tcpin:0.0.0.0:5772",
+        "tcpin:0.0.0.0:5773"]
