@@ -23,6 +23,7 @@ from mavlink_bridge import autopilot_messages as am
 from mavlink_bridge import ids, px4, setpoints
 from mavlink_bridge.link import Target
 from mavlink_bridge.vocabulary import AttitudeCommand, GuidanceCommand
+from sim_vehicle.endpoint import server_endpoints
 from tests.bridge_support import free_port
 
 # Real-time flights over real sockets: on a shared 2-core machine a run disturbed by
@@ -208,9 +209,14 @@ def test_modes_commands_params_and_time(procs):
     gcs.conn.set_mode("RTL")  # pymavlink's PX4 path: DO_SET_MODE from px4_map
     assert gcs.ack(ids.MAV_CMD_DO_SET_MODE) == ids.MAV_RESULT_ACCEPTED
     assert gcs.pump(3.0, lambda: gcs.conn.flightmode == "RTL")
+    mark = gcs.mark()
     altctl = px4.encode_custom_mode("ALTCTL")  # SET_MODE (11), as older MAVProxy sends it
     gcs.conn.mav.set_mode_send(1, ids.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, altctl)
-    assert gcs.pump(3.0, lambda: gcs.conn.flightmode == "ALTCTL")
+    refused = gcs.first("STATUSTEXT", lambda m: "ALTCTL refused" in m.text, since=mark)
+    assert "no manual control" in refused.text and gcs.conn.flightmode == "RTL"
+    mission = px4.encode_custom_mode("AUTO_MISSION")
+    gcs.conn.mav.set_mode_send(1, ids.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mission)
+    assert gcs.pump(3.0, lambda: gcs.conn.flightmode == "MISSION")
     gcs.conn.set_mode("LOITER")
     assert gcs.pump(3.0, lambda: gcs.conn.flightmode == "LOITER")
     assert gcs.command(ids.MAV_CMD_COMPONENT_ARM_DISARM, 0.0) == ids.MAV_RESULT_DENIED  # in air
@@ -239,17 +245,17 @@ def test_modes_commands_params_and_time(procs):
     assert gcs.ack(am.MAV_CMD_DO_CHANGE_SPEED) == ids.MAV_RESULT_ACCEPTED
     # parameters, as QGroundControl / MAVProxy fetch them
     gcs.conn.mav.param_request_list_send(1, 1)
-    assert gcs.pump(3.0, lambda: len(gcs.msgs["PARAM_VALUE"]) >= 21)
+    assert gcs.pump(3.0, lambda: len(gcs.msgs["PARAM_VALUE"]) >= 22)
     gcs.pump(0.3)
     values = gcs.msgs["PARAM_VALUE"]
     count = values[0].param_count
-    assert count == 21 and len(values) == count
+    assert count == 22 and len(values) == count
     assert sorted(v.param_index for v in values) == list(range(count))
     by_name = {v.param_id: v.param_value for v in values}
     assert by_name["COM_OF_LOSS_T"] == 1.0 and by_name["FW_AIRSPD_TRIM"] == 22.0
     gcs.conn.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", 2.5, am.MAV_PARAM_TYPE_REAL32)
     echo = gcs.first("PARAM_VALUE", lambda m: m.param_id == "COM_OF_LOSS_T")
-    assert echo.param_value == 2.5 and echo.param_count == 21
+    assert echo.param_value == 2.5 and echo.param_count == 22
     mark = gcs.mark()
     gcs.conn.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", -4.0, am.MAV_PARAM_TYPE_REAL32)
     assert gcs.first("PARAM_VALUE", lambda m: m.param_id == "COM_OF_LOSS_T").param_value == 2.5
@@ -282,7 +288,8 @@ def _bad_setpoints(good: GuidanceCommand) -> list[tuple[str, object]]:
 
 
 def test_offboard_entry_bad_setpoints_and_setpoint_loss(procs):
-    sim, comp = start(procs, "--speedup", "5", companion=True)
+    """With the emulator's extension, where 3555 steers (a PX4 fixed-wing's does not)."""
+    sim, comp = start(procs, "--speedup", "5", "--guidance-extension", companion=True)
     good = GuidanceCommand(24.0, 1.0, 125.0)
     sent = collections.Counter()
     stream = {"cmd": good, "next": 0.0, "on": True, "bad": [], "last_s": 0.0}
@@ -342,6 +349,34 @@ def test_offboard_entry_bad_setpoints_and_setpoint_loss(procs):
     assert summary_number(sim.stdout, r"offboard losses (\d+)") == 1
 
 
+def test_px4_one_setpoint_then_offboard_and_velocity_only_said_once(procs):
+    sim, comp = start(procs, "--speedup", "5", companion=True)
+    comp.wait_sim(0.5)
+    lpn = comp.msgs["LOCAL_POSITION_NED"][-1]
+    path = GuidanceCommand(25.0, 0.0, 120.0)
+    comp.conn.mav.send(setpoints.encode_path(path, lpn.x, lpn.y, VEHICLE))
+    comp.conn.set_mode("OFFBOARD")  # right after ONE setpoint, as MAVSDK's start() does
+    assert comp.ack(ids.MAV_CMD_DO_SET_MODE) == ids.MAV_RESULT_ACCEPTED
+    mark = comp.mark()
+    velocity = GuidanceCommand(25.0, math.pi / 2, 120.0)
+    stream = {"next": 0.0}
+
+    def send_due() -> None:
+        if comp.sim_s >= stream["next"]:
+            comp.conn.mav.send(setpoints.encode_guidance(velocity, VEHICLE))
+            stream["next"] = comp.sim_s + 0.1
+
+    comp.on_tick = send_due
+    comp.wait_sim(4.0)
+    assert comp.mode() == "OFFBOARD"
+    texts = "".join(m.text for m in comp.msgs["STATUSTEXT"][mark.get("STATUSTEXT", 0):])
+    assert texts.count("offboard: type_mask 3555 steers nothing on a PX4 fixed-wing "
+                       "(velocity without position)") == 1, texts  # in 50-char chunks
+    last = comp.msgs["LOCAL_POSITION_NED"][-1]
+    assert abs(math.degrees(math.atan2(last.vy, last.vx))) < 20.0  # not towards 90 deg
+    assert sim.stop() == 0, sim.stderr
+
+
 def test_speedup_10_runs_ten_times_real_time_and_stops_after_duration(procs, tmp_path):
     tlog = tmp_path / "flight.tlog"
     sim, gcs = start(procs, "--speedup", "10", "--duration", "40", "--instance", "3",
@@ -394,3 +429,46 @@ def test_bad_input_exits_2_with_one_line(tmp_path, make_args, needle):
     assert len(lines) == 1 and needle.format(port=port) in lines[0], r.stderr
     if "127.0.0.1" in needle:
         assert "in use" in lines[0]
+
+
+def test_ardupilot_personality_over_sockets(procs):
+    """mavutil names ArduPlane's modes; three TCP ports; GUIDED_CHANGE_* as COMMAND_INT."""
+    from mavlink_bridge import ardupilot
+
+    tcp_ports = [free_port(socket.SOCK_STREAM) for _ in range(3)]
+    tcp_args = [a for p in tcp_ports for a in ("--tcp", f"127.0.0.1:{p}")]
+    sim, gcs = start(procs, "--autopilot", "ardupilot", "--speedup", "5", *tcp_args)
+    hb = gcs.msgs["HEARTBEAT"][0]
+    assert (hb.type, hb.autopilot, hb.custom_mode) == (1, 3, 12)
+    assert gcs.conn.flightmode == "LOITER" and gcs.conn.motors_armed()
+    gcs.conn.set_mode("GUIDED")  # pymavlink's ArduPilot path (DO_SET_MODE, mode number)
+    assert gcs.ack(ids.MAV_CMD_DO_SET_MODE) == ids.MAV_RESULT_ACCEPTED
+    assert gcs.pump(3.0, lambda: gcs.conn.flightmode == "GUIDED")
+    gcs.conn.mav.set_mode_send(1, ids.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 15)  # SET_MODE
+    assert gcs.ack(ids.dialect.MAVLINK_MSG_ID_SET_MODE) == ids.MAV_RESULT_ACCEPTED
+    assert gcs.command(ids.MAV_CMD_DO_SET_MODE, 1, 19) == ids.MAV_RESULT_FAILED  # QLOITER
+    assert gcs.command(ids.MAV_CMD_GUIDED_CHANGE_HEADING, 0, 90.0, 1.0) == \
+        ids.MAV_RESULT_UNSUPPORTED  # COMMAND_LONG
+    gcs.conn.mav.send(ardupilot.change_course(VEHICLE, math.pi / 2, math.radians(30.0)))
+    assert gcs.ack(ids.MAV_CMD_GUIDED_CHANGE_HEADING) == ids.MAV_RESULT_ACCEPTED
+    gcs.conn.mav.send(ardupilot.change_speed(VEHICLE, 90.0))
+    assert gcs.ack(ids.MAV_CMD_GUIDED_CHANGE_SPEED) == ids.MAV_RESULT_DENIED
+    gcs.wait_sim(20.0)
+    lpn = gcs.msgs["LOCAL_POSITION_NED"][-1]
+    assert math.degrees(math.atan2(lpn.vy, lpn.vx)) == pytest.approx(90.0, abs=3.0)
+    gcs.conn.set_mode("RTL")
+    assert gcs.pump(3.0, lambda: gcs.conn.flightmode == "RTL")
+    gcs.conn.mav.send(ardupilot.change_speed(VEHICLE, 22.0))
+    assert gcs.ack(ids.MAV_CMD_GUIDED_CHANGE_SPEED) == ids.MAV_RESULT_FAILED  # not GUIDED
+    for port in tcp_ports:
+        tcp = Client(f"tcp:127.0.0.1:{port}")
+        procs[1].append(tcp)
+        assert tcp.pump(3.0, lambda t=tcp: len(t.msgs["ATTITUDE"]) >= 5), port
+    assert sim.stop() == 0, sim.stderr
+    assert "ArduPlane flapping-wing airborne LOITER armed" in sim.stdout
+
+
+def test_ardupilot_default_ports_are_sitl_serial_0_1_2():
+    assert server_endpoints(1, ["udpout:127.0.0.1:1"], "default", "ardupilot") == [
+        "udpout:127.0.0.1:1", "tcpin:0.0.0.0:5770", "tcpin:0.0.0.0:5772",
+        "tcpin:0.0.0.0:5773"]
