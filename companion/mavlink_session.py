@@ -261,6 +261,7 @@ class CompanionSession:
         self._recent_texts: collections.deque[tuple[float, str]] = collections.deque(maxlen=8)
         self._foreign_mode_ack = ""
         self._link_logged: set[str] = set()
+        self._link_base: LinkCounters | None = None
         self._control_seen = False
         self._status_at = self._mode_acked_at = 0.0
         self._period_s = 1.0 / config.telemetry_rate_hz
@@ -536,6 +537,7 @@ class CompanionSession:
         loop = self.loop = FlightLoop(self.controller, path, diverged_m=cfg.diverged_m)
         writer.reset()
         self._control_seen = False
+        self._log_link_problems()  # the counters at the start of the flight
         log.info("flying %s for %g s: anchored at north %.1f m east %.1f m, course %.1f deg, "
                  "vehicle time %.2f s", self.controller.name, cfg.duration_s, anchor.north_m,
                  anchor.east_m, math.degrees(anchor.course_rad), anchor.time_s)
@@ -647,11 +649,15 @@ class CompanionSession:
         self._log_link_problems()
 
     def _log_link_problems(self) -> None:
-        """A warning the first time each link problem counter moves; the totals later."""
+        """A warning the first time each link problem counter moves in flight (before it,
+        a udpin link has no peer to send to yet); the totals when the flight ends."""
         counters: LinkCounters = self.link.counters()
+        if self._link_base is None:
+            self._link_base = counters
+            return
         for name in LINK_PROBLEMS:
-            value = getattr(counters, name)
-            if value and name not in self._link_logged:
+            value = getattr(counters, name) - getattr(self._link_base, name)
+            if value > 0 and name not in self._link_logged:
                 self._link_logged.add(name)
                 detail = (f" (last: {self.link.last_io_error})"
                           if name == "io_errors" and getattr(self.link, "last_io_error", None)
