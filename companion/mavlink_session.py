@@ -108,6 +108,8 @@ MODE_COMMANDS = (ids.MAV_CMD_DO_SET_MODE, ids.MAV_CMD_NAV_RETURN_TO_LAUNCH)
 GUIDED_COMMANDS = (ids.MAV_CMD_GUIDED_CHANGE_SPEED, ids.MAV_CMD_GUIDED_CHANGE_ALTITUDE,
                    ids.MAV_CMD_GUIDED_CHANGE_HEADING)
 NOT_SENT = "NOT_SENT"
+STATUS_MESSAGES = frozenset(("HEARTBEAT", "COMMAND_ACK", "STATUSTEXT"))
+"""Taken before the samples of the batch they came in (the mode, who changed it, why)."""
 PROGRESS_EVERY_S = 10.0
 """Vehicle seconds between two progress lines in the log."""
 LINK_PROBLEMS = ("bad_crc", "bad_signature", "bad_data", "lost", "dropped", "send_failures",
@@ -324,6 +326,11 @@ class CompanionSession:
             if not stamps:
                 return
             newest_s, oldest_s = stamps[-1] / 1000.0, (stamps[-1] - lag_ms) / 1000.0 - 1e-9
+            status = [m for m in msgs if m.get_type() in STATUS_MESSAGES]
+            if status:  # a mode change is known as soon as it is received: no sample of
+                for msg in status:  # this batch is flown after it
+                    self._take(msg)
+                msgs = [m for m in msgs if m.get_type() not in STATUS_MESSAGES]
             for msg in msgs:
                 state = self._take(msg)
                 if state is None:
