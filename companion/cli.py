@@ -20,6 +20,8 @@ Exit status:
   5  control taken away: the vehicle left the companion's mode by someone else's action
   6  diverged: the tracking error passed 500 m (handed back)
   7  flown, but the hand-back mode was not accepted
+  (--dry-run: 0 when every check passed and the run went to the end, 4 when a check
+  would have refused, 3 when the telemetry was lost)
   130 stopped before control
 """
 
@@ -116,6 +118,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "mode, AUTO_LOITER on PX4, LOITER on ArduPlane)")
     p.add_argument("--handback-mode", metavar="MODE",
                    help="mode to hand back to at the end (default: the one taken from)")
+    p.add_argument("--dry-run", action="store_true",
+                   help="connect, check, run the controller on the live samples and print "
+                        "(stdout, one JSON line each) the setpoints it would send; send no "
+                        "setpoint, no mode change, no arm/disarm, no parameter: only the "
+                        "heartbeat and the stream-rate requests leave")
+    p.add_argument("--no-stream-requests", action="store_true",
+                   help="ask for no telemetry rates (fly on what the autopilot streams)")
     p.add_argument("--min-altitude", type=float, default=10.0, metavar="M",
                    help="refuse to engage below this altitude above home (default 10)")
     p.add_argument("--min-airspeed", type=float, default=10.0, metavar="M/S",
@@ -196,7 +205,8 @@ def _flight_plan(args: argparse.Namespace) -> tuple[Controller, SegmentPath, Ses
         from_modes=modes), None)
     config = {"setpoint": args.setpoint, "autopilot": args.autopilot,
               "handback_mode": args.handback_mode, "limits": limits,
-              "timeout_s": args.timeout, "status_line": sys.stderr.isatty()}
+              "timeout_s": args.timeout, "status_line": sys.stderr.isatty(),
+              "dry_run": args.dry_run, "stream_requests": not args.no_stream_requests}
     if args.identify:
         for flag, given in (("--duration", args.duration is not None),
                             ("--gains", args.gains is not None),
@@ -263,6 +273,8 @@ def _prepare(args: argparse.Namespace) -> tuple[CompanionSession, Link, ZenohTel
 
 def _exit_status(outcome: SessionOutcome) -> int:
     """The exit status of a flown session (see the module docstring)."""
+    if outcome.dry_run and outcome.would_refuse:
+        return EXIT_REFUSED
     if outcome.takeover is not None:
         return EXIT_TAKEN_AWAY
     if outcome.end_reason == "telemetry lost":
@@ -318,7 +330,7 @@ def main(argv: list[str] | None = None) -> int:
                           identified)
     if args.report is not None:
         write_report(report, args.report)
-    print(report.summary())
+    print(report.summary(), file=sys.stderr if args.dry_run else sys.stdout)
     if outcome.takeover is not None:
         sys.stderr.write(f"{PROG}: {outcome.takeover.line()}; nothing more commanded\n")
     if identified is not None:

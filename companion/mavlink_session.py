@@ -45,9 +45,11 @@ from __future__ import annotations
 
 import collections
 import gc
+import json
 import logging
 import math
 import re
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -79,7 +81,7 @@ from mavlink_bridge.commands import CommandResult, set_mode
 from mavlink_bridge.errors import ConfigError, FwUavError
 from mavlink_bridge.link import Link, LinkCounters, Target
 from mavlink_bridge.logs import severity_level, severity_name
-from mavlink_bridge.messages import Message
+from mavlink_bridge.messages import Message, message_to_dict
 from mavlink_bridge.setpoints import SetpointRejected
 from mavlink_bridge.telemetry import TelemetryDecoder, VehicleStatus, request_streams
 from mavlink_bridge.vocabulary import Command, GuidanceCommand, VehicleState
@@ -161,6 +163,11 @@ class SessionConfig:
     """Refresh a one-line status on stderr (the CLI sets it when stderr is a terminal)."""
     diverged_m: float = DIVERGED_M
     """Position error that ends the flight as diverged (inf: never)."""
+    dry_run: bool = False
+    """Run everything on the live samples but send no setpoint, no mode change, nothing
+    but heartbeats and (unless `stream_requests` is off) the stream-rate requests."""
+    stream_requests: bool = True
+    """Ask for the telemetry rates (off: fly on whatever the autopilot streams)."""
 
     def __post_init__(self) -> None:
         if self.autopilot not in AUTOPILOT_CHOICES:
@@ -225,10 +232,16 @@ class SessionOutcome:
     takeover: Takeover | None = None
     guided_commands: int = 0
     """GUIDED_CHANGE_* commands sent (guided setpoints)."""
+    dry_run: bool = False
+    would_refuse: str = ""
+    """Dry run: the pre-engage check that would have refused ('' when all passed)."""
 
     @property
     def clean(self) -> bool:
-        """Flown to the end (or stopped on request) and handed back."""
+        """Flown to the end (or stopped on request) and handed back; a dry run: ran to
+        the end and every pre-engage check passed."""
+        if self.dry_run:
+            return self.end_reason in ("duration", "stopped") and not self.would_refuse
         return self.end_reason in ("duration", "stopped") and self.handback == "ACCEPTED"
 
 
@@ -264,6 +277,10 @@ class CompanionSession:
         self._foreign_mode_ack = ""
         self._link_logged: set[str] = set()
         self._link_base: LinkCounters | None = None
+        self._would_refuse = ""
+        self._dry_time_s = math.nan
+        self.dry_run_sent = 0
+        self._out = sys.stdout
         self._control_seen = False
         self._status_at = self._mode_acked_at = 0.0
         self._period_s = 1.0 / config.telemetry_rate_hz
@@ -405,12 +422,17 @@ class CompanionSession:
         with self.link.subscribe(TICK_MESSAGE, maxlen=256) as self._tick:
             self._wait_heartbeat()
             self._choose_dialect()
-            self._request_streams()
+            if self.config.stream_requests:
+                self._request_streams()
+            else:
+                log.info("streams: not requested (flying on what the autopilot sends)")
             # a full collection now, not in flight (~10 ms); what exists now is never
             # scanned again, so the collections in flight stay short
             gc.collect()
             gc.freeze()
             try:
+                if self.config.dry_run:
+                    return self._fly(self._dry_check())
                 self._check_vehicle()
                 state = self._engage()
                 return self._fly(state)
@@ -454,12 +476,20 @@ class CompanionSession:
                  seen.control_mode)
 
     def _make_writer(self, setpoint: str) -> SetpointWriter:
-        send, clock = self.link.send, self.link.time_boot_ms
+        send = self._print_setpoint if self.config.dry_run else self.link.send
+        clock = self.link.time_boot_ms
         if setpoint == "attitude":
             return AttitudeWriter(send, self.target, clock, self._attitude_loop)
         if setpoint == "guided":
             return GuidedWriter(send, self.target, clock, self._guided)
         return WRITERS[setpoint](send, self.target, clock)
+
+    def _print_setpoint(self, msg: Message) -> None:
+        """A dry run's 'send': the message as one JSON line on stdout, with the vehicle
+        time of the sample it answers."""
+        self.dry_run_sent += 1
+        line = {"time_s": self._dry_time_s, "message": message_to_dict(msg)["message"]}
+        self._out.write(json.dumps(line) + "\n")
 
     def _request_streams(self) -> None:
         assert self.writer is not None
@@ -482,6 +512,25 @@ class CompanionSession:
         self.engaged_from = self.status.mode
         log.info("checks passed: armed, altitude %.1f m, airspeed %.1f m/s, mode %s",
                  state.altitude_m, state.airspeed_mps, self.engaged_from)
+
+    def _dry_check(self) -> VehicleState:
+        """A dry run's checks: said, never acted on; the first sample to fly on."""
+        assert self.profile is not None
+        state = self._newest(self.config.timeout_s)
+        if state is None:
+            raise NoHeartbeat(f"no position telemetry within {self.config.timeout_s:g} s")
+        age = time.perf_counter() - self._t_rx
+        self._would_refuse = pre_engage_problem(self.status, state, age, self.config.limits,
+                                                self.profile)
+        self.engaged_from = self.status.mode if self.status is not None else ""
+        if self._would_refuse:
+            log.warning("dry run: would refuse: %s", self._would_refuse)
+        else:
+            log.info("dry run: checks pass; would ask for %s (from %s)",
+                     self.profile.control_mode, self.engaged_from)
+        log.info("dry run: sending no setpoint and no command; the setpoints it would send "
+                 "go to stdout, one JSON line each")
+        return state
 
     def _engage(self) -> VehicleState:
         """Take the control mode (see the module docstring); the anchor sample."""
@@ -523,6 +572,8 @@ class CompanionSession:
                 request = Background(lambda: self._set_mode(profile.control_mode))
 
     def _set_mode(self, mode: str, **options: float) -> CommandResult:
+        if self.config.dry_run:
+            raise FwUavError(f"dry run: refusing to command {mode}")
         armed = self.status.armed if self.status is not None else False
         assert self.profile is not None
         return set_mode(self.link, self.target, mode, armed=armed, profile=self.profile,
@@ -541,7 +592,9 @@ class CompanionSession:
         assert writer is not None and self.profile is not None
         path = self.path.anchored(anchor.north_m, anchor.east_m, anchor.course_rad,
                                   anchor.time_s)
-        loop = self.loop = FlightLoop(self.controller, path, diverged_m=cfg.diverged_m)
+        # a dry run's vehicle does not follow: its error grows without bound
+        diverged_m = math.inf if cfg.dry_run else cfg.diverged_m
+        loop = self.loop = FlightLoop(self.controller, path, diverged_m=diverged_m)
         writer.reset()
         self._control_seen = False
         self._log_link_problems()  # the counters at the start of the flight
@@ -569,7 +622,10 @@ class CompanionSession:
         c = self.link.counters()
         log.info("link totals: received %d, sent %d, %s", c.received, c.sent,
                  ", ".join(f"{n.replace('_', ' ')} {getattr(c, n)}" for n in LINK_PROBLEMS))
-        if reason in COMPANION_ENDED:
+        if cfg.dry_run:
+            log.info("dry run: %d setpoints printed, none sent; no mode commanded",
+                     self.dry_run_sent)
+        elif reason in COMPANION_ENDED:
             handback_mode = self.profile.normalize_mode(cfg.handback_mode or self.engaged_from)
             handback = self._hand_back(handback_mode)
             log.log(logging.INFO if handback == "ACCEPTED" else logging.ERROR,
@@ -587,7 +643,8 @@ class CompanionSession:
             {n: r.name for n, r in self.stream_results.items()},
             autopilot=self.profile.name, setpoint=writer.name,
             engaged_from=self.engaged_from, handback_mode=handback_mode,
-            takeover=self.takeover, guided_commands=getattr(writer, "sent", 0))
+            takeover=self.takeover, guided_commands=getattr(writer, "sent", 0),
+            dry_run=cfg.dry_run, would_refuse=self._would_refuse)
 
     def _fly_samples(self, loop: FlightLoop, anchor: VehicleState, tally: Tally,
                      status: StatusLine, end_s: float) -> str:
@@ -612,6 +669,7 @@ class CompanionSession:
               tally: Tally) -> None:
         """The hot path: sample -> controller -> the dialect's setpoint out."""
         command: GuidanceCommand = loop.command_for(state)  # type: ignore[assignment]
+        self._dry_time_s = state.time_s
         try:
             self.writer.write(state, command)  # type: ignore[union-attr]
         except SetpointRejected as exc:
@@ -630,7 +688,7 @@ class CompanionSession:
         if loop.diverged:
             return "diverged"
         status, control = self.status, self.profile.control_mode  # type: ignore[union-attr]
-        if status is None:
+        if status is None or self.config.dry_run:
             return ""
         if status.mode == control:
             self._control_seen = True

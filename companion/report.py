@@ -23,7 +23,8 @@ tau_airspeed_s and tau_course_s, else null), engaged_from (the mode the vehicle 
 from), handback_mode (the mode asked for at the end, '' when none was: control taken
 away or telemetry lost), takeover (null, or what the companion saw when someone else
 changed the mode: mode, vehicle_time_s, by, statustext), guided_commands (GUIDED_CHANGE_*
-sent).
+sent), dry_run and would_refuse (--dry-run: the check that would have refused, '' when
+none).
 """
 
 from __future__ import annotations
@@ -85,6 +86,8 @@ class FlightReport:
     handback_mode: str = ""
     takeover: dict[str, object] | None = None
     guided_commands: int = 0
+    dry_run: bool = False
+    would_refuse: str = ""
     identified: dict[str, float] | None = None
     """--identify: the fitted lags (tau_airspeed_s, tau_course_s)."""
 
@@ -99,8 +102,9 @@ class FlightReport:
             f"  position RMSE {self.rmse_m:.3f} m (after 20 s {self.rmse_settled_m:.3f} m), "
             f"cross-track RMSE {self.xtrack_rmse_m:.3f} m, max error {self.max_err_m:.3f} m\n"
         ) if scored else ""
+        dry = "dry run: " if self.dry_run else ""
         return (
-            f"{what} ({self.autopilot} {self.setpoint} setpoints): "
+            f"{dry}{what} ({self.autopilot} {self.setpoint} setpoints): "
             f"{self.sim_s:.1f} s of vehicle time in {self.wall_s:.1f} s, ended: "
             f"{self.end_reason}, hand-back {self.handback}\n"
             f"{scores}"
@@ -133,7 +137,8 @@ def build_report(outcome: SessionOutcome, controller: str, trajectory: str,
         streams=dict(outcome.streams), autopilot=outcome.autopilot,
         engaged_from=outcome.engaged_from, handback_mode=outcome.handback_mode,
         takeover=None if outcome.takeover is None else outcome.takeover.as_dict(),
-        guided_commands=outcome.guided_commands,
+        guided_commands=outcome.guided_commands, dry_run=outcome.dry_run,
+        would_refuse=outcome.would_refuse,
         identified=None if identified is None else {
             "tau_airspeed_s": identified.tau_airspeed_s,
             "tau_course_s": identified.tau_course_s})

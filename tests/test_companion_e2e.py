@@ -166,3 +166,24 @@ def test_the_velocity_extension_still_flies_the_guidance_interface(tmp_path) -> 
                                                               same_anchor.rmse_m)
     sent = mavlogdump(rep["tlog"], "SET_POSITION_TARGET_LOCAL_NED")
     assert len(sent) >= rep["steps"] and {m["type_mask"] for m in sent} == {3555}
+
+
+def test_px4_path_setpoints_fly_the_circle_at_trim_airspeed(tmp_path) -> None:
+    """--setpoint path: position + velocity only (type_mask 3520). PX4 flies such a path
+    at FW_AIRSPD_TRIM, so the airspeed command is lost: with the trim set to the circle's
+    speed (R omega = 28.3 m/s) the vehicle stays on the circle (cross-track) while the
+    along-track error is nobody's to correct."""
+    port = free_port()
+    sim = start_sim(port, 5.0, "--param", "FW_AIRSPD_TRIM=28.27")
+    try:
+        rep = fly_companion(port, tmp_path, "--setpoint", "path", tlog=True, duration_s=60.0)
+    finally:
+        stop_gently(sim)
+    print("px4 path:", {k: rep[k] for k in ("rmse_m", "rmse_settled_m", "xtrack_rmse_m",
+                                            "missed_steps")})
+    assert rep["autopilot"] == "px4" and rep["setpoint"] == "path"
+    assert rep["end_reason"] == "duration" and rep["missed_steps"] == 0
+    sent = mavlogdump(rep["tlog"], "SET_POSITION_TARGET_LOCAL_NED")
+    assert len(sent) >= rep["steps"] and {m["type_mask"] for m in sent} == {3520}
+    assert rep["xtrack_rmse_m"] < 2.0, rep["xtrack_rmse_m"]
+    assert rep["rmse_m"] < 10.0, rep["rmse_m"]
