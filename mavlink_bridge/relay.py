@@ -3,7 +3,10 @@
 The caller's publish_* methods only append to a bounded deque (a few microseconds);
 one background thread serialises to JSON and puts on Zenoh publishers declared with
 CongestionControl.DROP. When the deque is full the oldest item is dropped and counted,
-so a slow network or a stalled subscriber costs telemetry, never control.
+so a slow network or a stalled subscriber costs telemetry, never control. A process
+that does nothing but republish (mavlink_bridge.relay_process's child) opens the Relay
+with queue_size=0 instead: each publish_* then converts and puts on the caller's thread,
+with no second thread to hand every sample to.
 
 Keys come from mavlink_bridge.keys; payloads are JSON (see docs/zenoh.md):
 - mavlink/<sysid>/<compid>/<NAME>: the mavlink-server message dict as given.
@@ -141,6 +144,9 @@ class Relay:
     Thread-safe: publish_* and set_status may be called from any thread. Counters:
     published (samples put on Zenoh), dropped (samples discarded because the hand-off
     was full), errors (puts that Zenoh refused).
+
+    queue_size: samples the background thread may hold; 0 puts each sample on the
+    caller's thread (no background thread, nothing ever dropped here).
     """
 
     def __init__(
@@ -154,8 +160,8 @@ class Relay:
     ) -> None:
         if role not in keys.ROLES:
             raise ConfigError(f"relay role: {role!r} is not one of {', '.join(keys.ROLES)}")
-        if queue_size < 1:
-            raise ConfigError(f"relay queue_size: {queue_size} must be >= 1")
+        if queue_size < 0:
+            raise ConfigError(f"relay queue_size: {queue_size} must be >= 0")
         self.sysid = sysid
         self.role = role
         self._state_key = keys.state_key(sysid)  # validates sysid before opening
@@ -180,6 +186,7 @@ class Relay:
         # key -> does any subscriber match it (kept by Zenoh matching listeners); a sample
         # nobody listens to is skipped before any work is done for it
         self._matching: dict[str, bool] = {}
+        self._matching_lock = threading.Lock()  # the declaring thread vs Zenoh's callbacks
         self._listeners: list[Any] = []
         self.unmatched = 0
         self._closed = False
@@ -194,10 +201,12 @@ class Relay:
         except BaseException:
             self._session.close()
             raise
-        self._thread = threading.Thread(
-            target=self._drain, name=f"zenoh-relay-{sysid}-{role}", daemon=True
-        )
-        self._thread.start()
+        self._thread: threading.Thread | None = None
+        if queue_size:
+            self._thread = threading.Thread(
+                target=self._drain, name=f"zenoh-relay-{sysid}-{role}", daemon=True
+            )
+            self._thread.start()
 
     # -- caller side: cheap, never blocks on the network -------------------------------
 
@@ -246,6 +255,9 @@ class Relay:
 
     def _enqueue(self, key: str, make_payload: Callable[[], Any]) -> None:
         if self._closed:
+            return
+        if self._thread is None:
+            self._put(key, make_payload)
             return
         with self._lock:
             if len(self._queue) >= self._queue_size:
@@ -319,18 +331,24 @@ class Relay:
                 key,
                 encoding=zenoh.Encoding.APPLICATION_JSON,
                 congestion_control=zenoh.CongestionControl.DROP,
-                express=True,
+                express=False,
             )
             self._publishers[key] = pub
             self._listeners.append(pub.declare_matching_listener(
                 lambda status, key=key: self._set_matching(key, status.matching)))
-            self._set_matching(key, pub.matching_status.matching)
+            self._set_matching(key, pub.matching_status.matching, initial=True)
         return pub
 
-    def _set_matching(self, key: str, matching: bool) -> None:
-        self._matching[key] = matching
-        if self._on_matching is not None:
-            self._on_matching(key, matching)
+    def _set_matching(self, key: str, matching: bool, *, initial: bool = False) -> None:
+        """Record (and tell on_matching) whether key has subscribers. The status read at
+        declaration is only a first guess: a listener's word that came in meanwhile wins,
+        or a stale "no subscriber" would mute the key for good."""
+        with self._matching_lock:
+            if initial and key in self._matching:
+                return
+            self._matching[key] = matching
+            if self._on_matching is not None:
+                self._on_matching(key, matching)
 
     def _next(self) -> tuple[str, Callable[[], Any]] | None:
         with self._lock:
@@ -348,16 +366,18 @@ class Relay:
                     return
                 self._wake.wait(0.05)
                 continue
-            key, make_payload = item
-            try:
-                payload = encode_json(make_payload())
-                self._publisher(key).put(payload)
-                self.published += 1
-            except (zenoh.ZError, TypeError, ValueError):
-                self.errors += 1
+            self._put(*item)
             # hand the interpreter lock back after every sample: a control thread that
             # is waiting for it then waits one sample's work, not the 5 ms switch interval
             time.sleep(0)
+
+    def _put(self, key: str, make_payload: Callable[[], Any]) -> None:
+        try:
+            payload = encode_json(make_payload())
+            self._publisher(key).put(payload)
+            self.published += 1
+        except (zenoh.ZError, TypeError, ValueError):
+            self.errors += 1
 
     def flush(self, timeout_s: float = 1.0) -> bool:
         """Wait until every queued sample has been handed to Zenoh; True if it was."""
@@ -372,12 +392,13 @@ class Relay:
         self._closed = True
         self._stop.set()
         self._wake.set()
-        self._thread.join(drain_timeout_s)
-        if self._thread.is_alive():
-            with self._lock:
-                self.dropped += len(self._queue)
-                self._queue.clear()
-            self._thread.join(1.0)
+        if self._thread is not None:
+            self._thread.join(drain_timeout_s)
+            if self._thread.is_alive():
+                with self._lock:
+                    self.dropped += len(self._queue)
+                    self._queue.clear()
+                self._thread.join(1.0)
         for entity in (*self._listeners, *self._publishers.values(), self._queryable,
                        self._token):
             with contextlib.suppress(zenoh.ZError):

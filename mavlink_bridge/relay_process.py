@@ -1,15 +1,17 @@
 """The Zenoh relay in a child process, so that a control loop pays one pipe write a sample.
 
 In-process, the Relay's thread parses, converts and serialises every message while it
-holds the interpreter lock, and a control thread that wakes then waits for it: with a
-subscriber that drains slowly that cost the companion ~0.3 ms at p99. Here the caller
-only packs what it saw (raw MAVLink frames, the state as a tuple, the tracking sample)
-into a list and, once per control step, writes it to a pipe without blocking; a child
-process (`python -m mavlink_bridge.relay_process`), niced below the control loop, owns
-the Zenoh session and runs an ordinary Relay on the other end. A full pipe (the child
-stalled) drops that step's batch and counts it; a dead child drops everything after
-it and the flight goes on. When the parent goes, even by SIGKILL, the child reads EOF,
-closes the session (the liveliness token goes with it) and exits.
+holds the interpreter lock, and a control thread that wakes then waits for it. Here the
+caller only packs what it saw (raw MAVLink frames, the state as a tuple, the tracking
+sample) into a list and, once per control step, writes it to a pipe without blocking.
+A child process (`python -m mavlink_bridge.relay_process`), niced below the control
+loop, owns the Zenoh session and runs a Relay on its one thread (queue_size=0): it
+decodes, converts and puts each item of a batch before it reads the next batch, so the
+pipe (enlarged to PIPE_BYTES where Linux allows) is the only queue and nothing is handed
+across threads. A full pipe (the child stalled) drops that step's batch and counts it;
+a dead child drops everything after it and the flight goes on. When the parent goes,
+even by SIGKILL, the child reads EOF, closes the session (the liveliness token goes
+with it) and exits.
 
 Batches are length-prefixed pickles of trusted, local data (parent to its own child).
 """
@@ -17,6 +19,7 @@ Batches are length-prefixed pickles of trusted, local data (parent to its own ch
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import json
 import operator
 import os
@@ -44,6 +47,9 @@ CHILD_NICENESS = 10
 """The child runs below the control loop (a tenth of its weight when both want the core),
 not at the bottom: at nice 19 any busy neighbour starved telemetry to a trickle."""
 START_TIMEOUT_S = 15.0
+PIPE_BYTES = 1 << 20
+"""Pipe capacity asked for: a second or more of telemetry, so a child that is late for a
+moment catches up instead of the parent dropping batches."""
 MAX_BATCH_ITEMS = 64
 """Items after which a batch goes without waiting for hand_over() (before the flight starts,
 messages arrive with no control step to hand them over)."""
@@ -89,6 +95,8 @@ class RelayProcess:
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, close_fds=True, env=env)
         assert self._proc.stdin is not None and self._proc.stdout is not None
         self._fd = self._proc.stdin.fileno()
+        with contextlib.suppress(AttributeError, OSError):  # Linux only; a limit may refuse
+            fcntl.fcntl(self._fd, fcntl.F_SETPIPE_SZ, PIPE_BYTES)
         answer = self._read_answer(start_timeout_s)
         if answer != "ready":
             self._proc.kill()
@@ -272,7 +280,6 @@ def _read_exact(fd: int, n: int) -> bytes | None:
 
 def _serve(relay: Any, fd: int) -> None:
     parser = ids.dialect.MAVLink(None)
-    parser.robust_parsing = True
     while True:
         header = _read_exact(fd, _HEADER.size)
         data = None if header is None else _read_exact(fd, _HEADER.unpack(header)[0])
@@ -281,15 +288,13 @@ def _serve(relay: Any, fd: int) -> None:
         for kind, item in pickle.loads(data):
             try:
                 _dispatch(relay, parser, kind, item)
-            except (FwUavError, TypeError, ValueError):
+            except (FwUavError, TypeError, ValueError, ids.dialect.MAVError):
                 relay.errors += 1
 
 
 def _dispatch(relay: Any, parser: Any, kind: int, item: Any) -> None:
-    if kind == _FRAME:
-        for msg in parser.parse_buffer(item) or []:
-            if msg.get_type() != "BAD_DATA":
-                relay.publish_message(msg)
+    if kind == _FRAME:  # one whole frame, as the parent's link parsed it
+        relay.publish_message(parser.decode(bytearray(item)))
     elif kind == _STATE:
         relay.publish_state(VehicleState(*item[1]), item[0])
     elif kind == _TRACKING:
@@ -323,7 +328,7 @@ def child_main(argv: list[str]) -> int:
         spec = json.loads(argv[0])
         settings = ZenohSettings(**{k: tuple(v) if isinstance(v, list) else v
                                     for k, v in spec["settings"].items()})
-        relay = Relay(settings, int(spec["sysid"]), spec["role"],
+        relay = Relay(settings, int(spec["sysid"]), spec["role"], queue_size=0,
                       on_matching=_tell_parent)
     except (FwUavError, KeyError, IndexError, TypeError, ValueError) as exc:
         sys.stdout.write(f"error: {exc}\n")

@@ -118,11 +118,11 @@ def test_a_stalled_child_costs_dropped_batches_never_a_wait(relay_and_listener):
     os.kill(relay.pid, signal.SIGSTOP)
     try:
         worst = 0.0
-        for i in range(5000):  # ~4 MB of batches against a 64 kB pipe
+        for i in range(15000):  # ~12 MB of batches against a pipe of at most 1 MB
             relay.publish_message(_frame(i % 256))
             relay.publish_state(_state(i), i)
             relay.publish_tracking(_tracking(i))
-            if i == 4000:
+            if i == 14000:
                 relay.set_status(mode="AUTO_LOITER")  # in a batch that will be dropped
             t0 = time.perf_counter()
             relay.hand_over()
@@ -130,7 +130,7 @@ def test_a_stalled_child_costs_dropped_batches_never_a_wait(relay_and_listener):
     finally:
         os.kill(relay.pid, signal.SIGCONT)
     dropped = relay.counters()["dropped_batches"]
-    assert dropped > 4000  # the pipe held a few hundred, the rest were dropped
+    assert dropped > 10000  # the pipe held a few thousand, the rest were dropped
     assert worst < 0.05  # a flush never waits for the child (a generous bound)
 
     def step_until_seen() -> bool:  # the loop goes on; its telemetry flows again
