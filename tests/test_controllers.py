@@ -52,32 +52,36 @@ def test_registry_has_the_five_and_refuses_others() -> None:
 
 
 def test_gains_file_loads_and_override_merges(tmp_path) -> None:
-    g = load_gains()
+    g = load_gains(controller="mfpc-l1")
     assert g.mfpc.horizon == 5 and g.mpc.horizon == g.mfpc.horizon
     f = tmp_path / "mine.toml"
     f.write_text("[mfpc_l1]\nl1_m = 77\n[limits]\ncourse_rate_max_radps = 0.25\n")
-    h = load_gains(f)
+    h = load_gains(f, controller="mfpc-l1")
     assert h.mfpc_l1.l1_m == 77.0 and h.limits.course_rate_max_radps == 0.25
     assert h.pid == g.pid  # untouched sections stay the project's
 
 
-@pytest.mark.parametrize(("text", "needle"), [
-    ("[mfpc]\nhorizonn = 5", "gains mfpc.horizonn: unknown key"),
-    ("[lqr]\nk = 1", "unknown section [lqr]"),
-    ("[mfpc]\nhorizon = 5.5", "gains mfpc.horizon: must be an integer"),
-    ("[ppd]\neta = 3.0", "gains ppd.eta: must be in (0, 2]"),
-    ("[mfpc_pd]\nkp = [[1, 2]]", "gains mfpc_pd.kp: must be a 2x2 matrix"),
-    ("[pid]\nalong_kp = \"x\"", "gains pid.along_kp: must be a finite number"),
-    ("[mfpc]\npredict_from_airspeed = 1", "mfpc.predict_from_airspeed: must be true or false"),
-    ("[limits]\nairspeed_min_mps = 40.0", "gains limits.airspeed_min_mps"),
-    ("[mfpc]\nsample_period_s = 0.9\nprediction_step_s = 1.0", "sample_period_s: must be in"),
-    ("x = [", "cannot read"),
+@pytest.mark.parametrize(("text", "needle", "controller"), [
+    ("[mfpc]\nhorizonn = 5", "gains mfpc.horizonn: unknown key", "mfpc-l1"),
+    ("[lqr]\nk = 1", "unknown section [lqr]", "mfpc-l1"),
+    ("[mfpc]\nhorizon = 5.5", "gains mfpc.horizon: must be an integer", "mfpc-l1"),
+    ("[ppd]\neta = 3.0", "gains ppd.eta: must be in (0, 2]", "mfpc-l1"),
+    ("[mfpc_pd]\nkp = [[1, 2]]", "gains mfpc_pd.kp: must be a 2x2 matrix", "mfpc-pd"),
+    ("[mfpc_l1]\nl1_m = \"x\"", "gains mfpc_l1.l1_m: must be a finite number", "mfpc-l1"),
+    ("[pid]\nalong_kp = 1.0", "gains [pid] (along_kp) in", "mfpc-l1"),
+    ("[mfpc]\npredict_from_airspeed = 1", "mfpc.predict_from_airspeed: must be true or false",
+     "mfpc-l1"),
+    ("[limits]\nairspeed_min_mps = 40.0", "gains limits.airspeed_min_mps", "mfpc-l1"),
+    ("[mfpc]\nsample_period_s = 0.9\nprediction_step_s = 1.0", "sample_period_s: must be in",
+     "mfpc-l1"),
+    ("x = [", "cannot read", "mfpc-l1"),
 ])
-def test_bad_gains_are_refused_naming_the_key(tmp_path, text: str, needle: str) -> None:
+def test_bad_gains_are_refused_naming_the_key(tmp_path, text: str, needle: str,
+                                              controller: str) -> None:
     f = tmp_path / "bad.toml"
     f.write_text(text)
     with pytest.raises(ConfigError) as info:
-        make_controller("mfpc-l1", load_gains(f))
+        make_controller(controller, load_gains(f, controller=controller))
     assert needle in str(info.value)
 
 

@@ -24,7 +24,7 @@ def test_knob_unit_mapping_round_trips() -> None:
 def test_write_back_keeps_shared_values_per_controller(tmp_path, monkeypatch) -> None:
     path = tmp_path / "gains.toml"
     shutil.copy(DEFAULT_GAINS_PATH, path)
-    before = load_gains()
+    before = load_gains(controller="mfpc-pd")
     outcomes = [
         Outcome("mfpc-l1", 1.0, 0.5, 3, {"mfpc.q_cross": 7.5, "mfpc_l1.l1_m": 123.0}, 1.0),
         Outcome("mfpc-pd", 1.0, 0.5, 3, {"mfpc.q_cross": 0.25, "mfpc_pd.kp[1][1]": 0.004},
@@ -37,7 +37,7 @@ def test_write_back_keeps_shared_values_per_controller(tmp_path, monkeypatch) ->
     assert l1.mfpc.q_cross == 7.5 and l1.mfpc_l1.l1_m == 123.0
     assert pd.mfpc.q_cross == 0.25 and pd.mfpc_pd.kp[1][1] == 0.004
     assert pd.mfpc_pd.kp[0][0] == before.mfpc_pd.kp[0][0]
-    assert pid.pid.cross_kp == 0.02 and pid.mfpc.q_cross == before.mfpc.q_cross
+    assert pid.pid.cross_kp == 0.02 and pid.mfpc is None  # pid reads no [mfpc]
     assert "# eqs (19)-(25)" in path.read_text()  # comments survive
 
 
@@ -62,7 +62,8 @@ def test_a_search_in_the_wind_writes_its_own_file_only(tmp_path) -> None:
     assert r.returncode == 0, r.stderr
     assert DEFAULT_GAINS_PATH.read_bytes() == before
     assert out.read_text().startswith("# Written by `python -m tools.tune")
-    assert load_gains(out, controller="pid").pid.cross_kp > 0.0
+    # a whole gains file: its other tables are for a flight of every controller
+    assert load_gains(out, controller="pid", flight=tune.SPACES).pid.cross_kp > 0.0
     assert "in wind steady:3,90 (a sensitivity study" in table.read_text()
 
 

@@ -2,7 +2,8 @@
 
     fw-reproduce [--scenario circle|s-curve|crosswind|all]
                  [--controllers pid,mfac,mfpc-pd,mfpc-l1,mpc] [--trajectory FILE.toml]
-                 [--wind SPEC] [--duration S] [--gains FILE] [--json FILE] [--plot DIR]
+                 [--wind SPEC] [--duration S] [--gains FILE] [--gain SECTION.KEY=VALUE]
+                 [--json FILE] [--plot DIR]
                  [--markdown FILE] [--check-readme README.md]
 
 Each run flies one controller in-process against the emulator (0.01 s step, 160 s,
@@ -24,9 +25,10 @@ import pathlib
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from companion.controllers.base import controller_names, make_controller
-from companion.controllers.gains import Gains, load_gains
+from companion.controllers.gains import SHARED_SECTIONS, Gains, load_gains, tomllib
 from companion.flight_loop import FlightLoop, FlightResult, TrackingSample, fly_in_process
 from companion.trajectories import SegmentPath, Trajectory, load_trajectory
 from mavlink_bridge.errors import FwUavError
@@ -119,6 +121,28 @@ def parse_controllers(text: str) -> list[str]:
     return names
 
 
+def parse_gain_overrides(items: Sequence[str]) -> dict[str, Any] | None:
+    """--gain SECTION.KEY=VALUE flags as tables (the values are TOML); None if none."""
+    if not items:
+        return None
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        section, dot, name = key.strip().partition(".")
+        if not (sep and dot and section and name):
+            raise FwUavError(f"--gain {item!r}: expected SECTION.KEY=VALUE")
+        try:
+            parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+        except tomllib.TOMLDecodeError as exc:
+            raise FwUavError(f"--gain {item!r}: not a TOML value ({exc})") from None
+        if section in SHARED_SECTIONS or "." not in name:
+            out.setdefault(section, {})[name] = parsed
+        else:  # [mfpc_l1.mfpc] style: SECTION.SHARED.KEY
+            shared, _, leaf = name.partition(".")
+            out.setdefault(section, {}).setdefault(shared, {})[leaf] = parsed
+    return out
+
+
 def print_table(scenario: str, runs: Sequence[Run]) -> None:
     paper = PAPER_RMSE_M.get(scenario, {})
     print(f"\n== {scenario} ==")
@@ -141,7 +165,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trajectory", metavar="FILE.toml", help="fly this trajectory instead")
     p.add_argument("--wind", metavar="SPEC", help="override the scenario's wind")
     p.add_argument("--duration", type=float, default=160.0, metavar="S")
-    p.add_argument("--gains", metavar="FILE", help="gains TOML on top of config/gains.toml")
+    p.add_argument("--gains", metavar="FILE",
+                   help="gains TOML over config/gains.toml and each controller's tuned values")
+    p.add_argument("--gain", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="one gain over --gains, a TOML value (repeatable), e.g. "
+                        "mfpc.q_along=10")
     p.add_argument("--json", metavar="FILE", help="write the results as JSON")
     p.add_argument("--plot", metavar="DIR", help="write PNG plots (needs matplotlib)")
     p.add_argument("--markdown", metavar="FILE", help="write the tables in the README's form")
@@ -164,8 +192,10 @@ def main(argv: list[str] | None = None) -> int:
         sensors = None if args.gps_noise is None else parse_gps_noise(args.gps_noise)
         for s in scenarios:
             parse_wind(s.wind)
-        for name in controllers:  # refuse a bad gains file before flying anything
-            load_gains(args.gains, controller=name)
+        overrides = parse_gain_overrides(args.gain)
+        gains = {name: load_gains(args.gains, controller=name, flight=controllers,
+                                  overrides=overrides)
+                 for name in controllers}  # a bad gains file is refused before any flight
         if args.plot:
             from tools import plots
         readme = None if args.check_readme is None else read_readme(args.check_readme)
@@ -180,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
                 sys.stderr.write(f"\rfw-reproduce: {scenario.name} / {name} ...   ")
                 sys.stderr.flush()
             run = fly(name, load_trajectory(scenario.trajectory), scenario.wind,
-                      args.duration, load_gains(args.gains, controller=name),
+                      args.duration, gains[name],
                       keep_samples=bool(args.plot), seed=args.seed, sensors=sensors)
             run.scenario = scenario.name
             runs.append(run)

@@ -37,7 +37,7 @@ def study(controllers: list[str], intensity: str, seeds: int, duration_s: float,
     """Per controller: mean/worst RMSE, mean settled and cross-track RMSE over seeds."""
     out: dict[str, dict[str, float]] = {}
     for name in controllers:
-        gains = load_gains(gains_file, controller=name)
+        gains = load_gains(gains_file, controller=name, flight=controllers)
         runs = [fly(name, load_trajectory("circle"), f"dryden:{intensity},{seed}",
                     duration_s, gains).result for seed in range(1, seeds + 1)]
         out[name] = {
@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
         check_duration(args.duration)
         controllers = parse_controllers(args.controllers)
         for name in controllers:
-            load_gains(args.gains, controller=name)
+            load_gains(args.gains, controller=name, flight=controllers)
         readme = None if args.check_readme is None else read_readme(args.check_readme)
     except FwUavError as exc:
         sys.stderr.write(f"tools.robustness: error: {exc}\n")

@@ -130,7 +130,7 @@ def evaluate(controller: str, data: dict[str, Any], wind: str = "none") -> float
     """J = whole-run RMSE + settled RMSE + settled RMSE from the offset start, on the
     circle in `wind` (the protocol's: none); inf if a flight diverged."""
     try:
-        gains = gains_from_dict(data)
+        gains = gains_from_dict(data, controller)
     except ValueError:
         return math.inf
     r = fly(controller, load_trajectory("circle"), wind, 160.0, gains).result

@@ -44,7 +44,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable
 from typing import ClassVar
 
-from companion.controllers.gains import Gains, LimitGains, load_gains
+from companion.controllers.gains import CONTROLLER_READS, Gains, LimitGains, load_gains
 from companion.trajectories import ReferencePoint
 from mavlink_bridge.errors import ConfigError
 from mavlink_bridge.vocabulary import GuidanceCommand, VehicleState, wrap_pi
@@ -260,7 +260,13 @@ def make_controller(name: str, gains: Gains | None = None) -> Controller:
     if name not in _REGISTRY:
         raise ConfigError(f"controller {name!r}: unknown (expected one of "
                           f"{', '.join(_REGISTRY)})")
-    return _REGISTRY[name](gains if gains is not None else load_gains(controller=name))
+    if gains is None:
+        gains = load_gains(controller=name)
+    missing = [s for s in CONTROLLER_READS.get(name, ()) if getattr(gains, s) is None]
+    if missing:
+        raise ConfigError(f"controller {name!r}: gains [{missing[0]}] incomplete (load them "
+                          f"with load_gains(controller={name!r}))")
+    return _REGISTRY[name](gains)
 
 
 def _load_all() -> None:

@@ -1,14 +1,21 @@
 """All controller gains, typed, from one TOML file (config/gains.toml).
 
-`load_gains()` reads the project's file; `load_gains(path)` reads that file on top of
-it, so a user file may set only the keys it changes. Every section and key is checked:
-an unknown one, a missing one or a value out of range raises ConfigError naming it.
+Precedence, lowest first (docs/tuning.md):
+1. the project's defaults: the plain tables of config/gains.toml ([limits], [ppd], ...);
+2. the flown controller's tuned values: its [<section>.<shared>] sub-tables there;
+3. the user's file (`--gains FILE`): its plain tables, then its own sub-tables for that
+   controller ([mfpc_l1.mfpc]) over them;
+4. the command line (`overrides`, e.g. fw-reproduce --gain mfpc.q_along=10).
+Every key of the user's file is used or refused by name: an unknown section or key, or a
+table that no controller of the flight reads. The merged values are then validated per
+controller, so an out-of-range value is refused for the controller that would fly it.
 """
 
 from __future__ import annotations
 
 import math
 import pathlib
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, fields
 from typing import Any, get_type_hints
 
@@ -66,6 +73,15 @@ class PidGains:
     cross_integral_max_ms: float
     course_offset_max_rad: float
 
+    def __post_init__(self) -> None:
+        _check(self.sample_period_s > 0.0, "pid.sample_period_s", "must be > 0")
+        for name in ("along_kp", "along_ki", "along_kd", "cross_kp", "cross_ki", "cross_kd"):
+            _check(getattr(self, name) >= 0.0, f"pid.{name}", "must be >= 0")
+        _check(min(self.along_integral_max_ms, self.cross_integral_max_ms) > 0.0,
+               "pid.along_integral_max_ms", "integral bounds must be > 0")
+        _check(0.0 < self.course_offset_max_rad <= 3.0, "pid.course_offset_max_rad",
+               "must be in (0, 3]")
+
 
 @dataclass(frozen=True, slots=True)
 class PpdGains:
@@ -104,6 +120,13 @@ class MfacGains:
     lam: float
     convergence_time_s: float
 
+    def __post_init__(self) -> None:
+        _check(self.sample_period_s > 0.0, "mfac.sample_period_s", "must be > 0")
+        _check(min(self.rho_airspeed, self.rho_course) > 0.0, "mfac.rho_airspeed",
+               "step factors must be > 0")
+        _check(self.lam >= 0.0, "mfac.lam", "must be >= 0")
+        _check(self.convergence_time_s > 0.0, "mfac.convergence_time_s", "must be > 0")
+
 
 @dataclass(frozen=True, slots=True)
 class MfpcGains:
@@ -124,6 +147,7 @@ class MfpcGains:
 
     def __post_init__(self) -> None:
         _check(1 <= self.horizon <= 50, "mfpc.horizon", "must be in [1, 50]")
+        _check(self.sample_period_s > 0.0, "mfpc.sample_period_s", "must be > 0")
         _check(0.0 < self.course_deviation_max_rad <= 3.0, "mfpc.course_deviation_max_rad",
                "must be in (0, 3]")
         _check(self.prediction_step_s >= self.sample_period_s, "mfpc.prediction_step_s",
@@ -190,6 +214,9 @@ class MpcGains:
 
     def __post_init__(self) -> None:
         _check(1 <= self.horizon <= 50, "mpc.horizon", "must be in [1, 50]")
+        _check(self.sample_period_s > 0.0, "mpc.sample_period_s", "must be > 0")
+        _check(self.prediction_step_s >= self.sample_period_s, "mpc.prediction_step_s",
+               "must be >= sample_period_s")
         _check(min(self.tau_airspeed_s, self.tau_course_s) > 0.0, "mpc.tau_airspeed_s",
                "time constants must be > 0")
         _check(min(self.r_airspeed, self.r_course) > 0.0, "mpc.r_airspeed",
@@ -199,13 +226,13 @@ class MpcGains:
 
 @dataclass(frozen=True, slots=True)
 class Gains:
-    """Every section of gains.toml."""
+    """Every section of gains.toml, as one controller flies them."""
 
     limits: LimitGains
     pid: PidGains
-    ppd: PpdGains
+    ppd: PpdGains | None  # None: no controller's values were merged (CONTROLLER_READS)
     mfac: MfacGains
-    mfpc: MfpcGains
+    mfpc: MfpcGains | None
     mfpc_pd: MfpcPdGains
     mfpc_l1: MfpcL1Gains
     mpc: MpcGains
@@ -218,23 +245,96 @@ sub-tables of its section, e.g. [mfpc_l1.mfpc], so tuning one never retunes anot
 CONTROLLER_SECTIONS = {"pid": "pid", "mfac": "mfac", "mfpc-pd": "mfpc_pd",
                        "mfpc-l1": "mfpc_l1", "mpc": "mpc"}
 
+CONTROLLER_READS = {"pid": ("limits", "pid"), "mfac": ("limits", "ppd", "mfac"),
+                    "mfpc-pd": ("limits", "ppd", "mfpc", "mfpc_pd"),
+                    "mfpc-l1": ("limits", "ppd", "mfpc", "mfpc_l1"),
+                    "mpc": ("limits", "mpc")}
+"""The sections each controller reads (tests/test_gains.py checks it against what the
+controllers do read); the others' values mean nothing to its flight."""
 
-def load_gains(path: str | pathlib.Path | None = None, controller: str | None = None) -> Gains:
-    """The project's gains, with the keys of `path` (if given) replacing theirs.
+Overrides = Mapping[str, Mapping[str, Any]]
 
-    With `controller` (a registry name), that controller's own values of the shared
-    sections ([<its section>.ppd], [<its section>.mfpc]) replace the shared ones.
+
+def load_gains(path: str | pathlib.Path | None = None, controller: str | None = None, *,
+               flight: Iterable[str] | None = None,
+               overrides: Overrides | None = None) -> Gains:
+    """The gains `controller` flies with: the layers of the module docstring, merged.
+
+    flight: every controller of the run (default: just `controller`); a table of the
+    user's file (or of overrides) that none of them reads is refused, one that only
+    another of them reads is left to that one. Without a controller, the sections that
+    need a controller's tuned values (see CONTROLLER_READS) may come out None.
     """
-    data = _read(DEFAULT_GAINS_PATH)
-    if path is not None:
-        for section, table in _read(pathlib.Path(path)).items():
-            if section not in data:
-                raise ConfigError(f"gains {path}: unknown section [{section}] "
-                                  f"(expected: {', '.join(data)})")
-            if not isinstance(table, dict):
-                raise ConfigError(f"gains {path}: [{section}] must be a table")
-            data[section] = {**data[section], **table}
-    return gains_from_dict(resolve_shared(data, controller))
+    if controller is not None and controller not in CONTROLLER_SECTIONS:
+        raise ConfigError(f"gains: unknown controller {controller!r}")
+    names = tuple(flight) if flight is not None else (
+        (controller,) if controller is not None else tuple(CONTROLLER_SECTIONS))
+    data = resolve_shared(_read(DEFAULT_GAINS_PATH), controller)
+    for where, layer in ((str(path), None if path is None else _read(pathlib.Path(path))),
+                         ("the command line", overrides)):
+        if layer is not None:
+            data = _merge(data, _user_layer(where, layer, names), controller)
+    return gains_from_dict(data, controller)
+
+
+def _user_layer(where: str, layer: Mapping[str, Any], flight: tuple[str, ...]
+                ) -> dict[str, Any]:
+    """A user's tables, each checked: known section and keys, read by the flight."""
+    read = {s for name in flight for s in CONTROLLER_READS.get(name, ())}
+    hints = get_type_hints(Gains)
+    out: dict[str, Any] = {}
+    for section, table in layer.items():
+        if section not in hints:
+            raise ConfigError(f"gains {where}: unknown section [{section}] "
+                              f"(expected: {', '.join(hints)})")
+        if not isinstance(table, Mapping):
+            raise ConfigError(f"gains [{section}] in {where}: must be a table")
+        own = [n for n, sec in CONTROLLER_SECTIONS.items() if sec == section]
+        plain = {k: v for k, v in table.items()
+                 if not (k in SHARED_SECTIONS and isinstance(v, Mapping))}
+        _known_keys(where, section, _section_class(section), plain)
+        if plain and section not in read:
+            raise ConfigError(f"gains [{section}] ({', '.join(plain)}) in {where}: read by "
+                              f"none of the flight's controllers ({', '.join(flight)})")
+        out[section] = dict(plain)
+        for shared, sub in table.items():
+            if shared not in SHARED_SECTIONS or not isinstance(sub, Mapping):
+                continue
+            _known_keys(where, f"{section}.{shared}", _section_class(shared), sub)
+            if not any(n in flight and shared in CONTROLLER_READS[n] for n in own):
+                raise ConfigError(f"gains [{section}.{shared}] in {where}: read by none of "
+                                  f"the flight's controllers ({', '.join(flight)})")
+            out[section][shared] = dict(sub)
+    return out
+
+
+def _merge(data: dict[str, Any], layer: dict[str, Any], controller: str | None
+           ) -> dict[str, Any]:
+    """data with a checked user layer on top: its plain tables, then its sub-tables for
+    `controller` (those for another controller of the flight are dropped)."""
+    out = {name: dict(table) for name, table in data.items()}
+    for section, table in layer.items():
+        out[section] = {**out.get(section, {}),
+                        **{k: v for k, v in table.items() if k not in SHARED_SECTIONS}}
+    own = CONTROLLER_SECTIONS.get(controller or "")
+    for shared in SHARED_SECTIONS:
+        sub = layer.get(own or "", {}).get(shared)
+        if sub is not None:
+            out[shared] = {**out.get(shared, {}), **sub}
+    return out
+
+
+def _known_keys(where: str, name: str, cls: type, table: Mapping[str, Any]) -> None:
+    known = {f.name for f in fields(cls)}
+    for key in table:
+        if key not in known:
+            raise ConfigError(f"gains {name}.{key}: unknown key in {where} (expected: "
+                              f"{', '.join(sorted(known))})")
+
+
+def _section_class(section: str) -> type:
+    return get_type_hints(Gains)[section].__args__[0] if section in SHARED_SECTIONS else (
+        get_type_hints(Gains)[section])
 
 
 def resolve_shared(data: dict[str, Any], controller: str | None) -> dict[str, Any]:
@@ -256,21 +356,35 @@ def resolve_shared(data: dict[str, Any], controller: str | None) -> dict[str, An
             if not isinstance(sub, dict):
                 raise ConfigError(f"gains [{section}.{shared}]: must be a table")
             if section == own:
-                out[shared] = {**out[shared], **sub}
+                out[shared] = {**out.get(shared, {}), **sub}
     return out
 
 
-def gains_from_dict(data: dict[str, Any]) -> Gains:
-    """Build and validate from parsed TOML (all sections and keys required)."""
+def gains_from_dict(data: dict[str, Any], controller: str | None = None) -> Gains:
+    """Build and validate from parsed TOML with shared sub-tables resolved.
+
+    Every section must be there and have no unknown key. A shared section missing keys
+    (config/gains.toml leaves to each controller what it tunes) is None, unless
+    `controller` reads it: then the missing key is refused by name.
+    """
     kwargs = {}
     hints = get_type_hints(Gains)
+    reads = CONTROLLER_READS.get(controller or "", ())
     for f in fields(Gains):
         if f.name not in data:
             raise ConfigError(f"gains: missing section [{f.name}]")
-        kwargs[f.name] = _section(f.name, hints[f.name], data[f.name])
+        cls = _section_class(f.name)
+        table = data[f.name]
+        complete = isinstance(table, dict) and all(k.name in table for k in fields(cls))
+        if f.name in SHARED_SECTIONS and not complete and f.name not in reads:
+            if isinstance(table, dict):
+                _known_keys("the merged gains", f.name, cls, table)
+            kwargs[f.name] = None
+            continue
+        kwargs[f.name] = _section(f.name, cls, table)
     for name in data:
-        if name not in kwargs:
-            raise ConfigError(f"gains: unknown section [{name}] (expected: {', '.join(kwargs)})")
+        if name not in hints:
+            raise ConfigError(f"gains: unknown section [{name}] (expected: {', '.join(hints)})")
     return Gains(**kwargs)
 
 
