@@ -37,7 +37,7 @@ reproduce: $(STAMP)
 # README.md's tables (~4 min).
 check-readme: $(STAMP)
 	$(VENV)/bin/fw-reproduce --scenario all --check-readme README.md
-	$(PY) -m tools.robustness --intensity all --check-readme README.md
+	$(PY) -m fwuav_tools.robustness --intensity all --check-readme README.md
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

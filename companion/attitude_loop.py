@@ -10,7 +10,7 @@ loop closure), so only attitude and thrust cross the link:
 
 Each integrator integrates only while its output is unsaturated or when the error
 unwinds the saturation (conditional integration). The structure is the one of the
-emulator's outer loops, the gains come from config/attitude_loop.toml (defaults: the
+emulator's outer loops, the gains come from companion/config/attitude_loop.toml (defaults: the
 emulator's design at 25 m/s) and nothing here imports the emulator. Yaw is commanded
 as the measured yaw: a fixed wing's attitude controller coordinates its turns itself.
 Time is the state's: dt is the state time since the last update, clamped to
@@ -23,6 +23,7 @@ import math
 import pathlib
 from dataclasses import dataclass, fields
 
+from companion.config import config_path
 from companion.controllers.base import clamp, measured_airspeed
 from mavlink_bridge.errors import ConfigError
 from mavlink_bridge.vocabulary import AttitudeCommand, GuidanceCommand, VehicleState, wrap_pi
@@ -32,8 +33,7 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
-DEFAULT_ATTITUDE_GAINS_PATH = (pathlib.Path(__file__).resolve().parents[1] / "config"
-                               / "attitude_loop.toml")
+DEFAULT_ATTITUDE_GAINS_PATH = config_path("attitude_loop.toml")
 
 
 @dataclass(frozen=True, slots=True)

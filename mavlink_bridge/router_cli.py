@@ -39,7 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--config",
         metavar="FILE",
         default=None,
-        help="zenoh JSON5 config, e.g. config/zenoh-acl-monitor.json5",
+        help="zenoh JSON5 config, e.g. companion/config/zenoh-acl-monitor.json5",
     )
     return parser
 

@@ -22,7 +22,7 @@ GAINS_FILE = pathlib.Path(__file__).with_name("controller_gains.toml")
 @functools.cache
 def reference_gains() -> Gains:
     """The pinned gains of the controller tests (tests/controller_gains.toml), so that
-    they test the controllers, not the last tuning of config/gains.toml."""
+    they test the controllers, not the last tuning of companion/config/gains.toml."""
     return gains_from_dict(tomllib.loads(GAINS_FILE.read_text(encoding="utf-8")))
 
 

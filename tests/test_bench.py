@@ -11,9 +11,9 @@ import pytest
 
 def test_bench_sim_json_shape(tmp_path) -> None:
     out = tmp_path / "bench.json"
-    r = subprocess.run([sys.executable, "-m", "tools.bench", "--only", "sim", "--repeats", "1",
-                        "--json", str(out)], capture_output=True, text=True, timeout=300,
-                       check=False)
+    r = subprocess.run([sys.executable, "-m", "fwuav_tools.bench", "--only", "sim",
+                        "--repeats", "1", "--json", str(out)], capture_output=True, text=True,
+                       timeout=300, check=False)
     assert r.returncode == 0, r.stderr
     sim = json.loads(out.read_text())["sim"]
     assert sim["sim_s"] == 160
@@ -25,7 +25,7 @@ def test_bench_sim_json_shape(tmp_path) -> None:
 
 def test_bench_controllers_json_shape(tmp_path) -> None:
     out = tmp_path / "bench.json"
-    r = subprocess.run([sys.executable, "-m", "tools.bench", "--only", "controllers",
+    r = subprocess.run([sys.executable, "-m", "fwuav_tools.bench", "--only", "controllers",
                         "--repeats", "1", "--json", str(out)], capture_output=True, text=True,
                        timeout=600, check=False)
     assert r.returncode == 0, r.stderr

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import pytest
 
+from fwuav_tools.bench_zenoh import two_cores
 from tests.bridge_support import free_port
 from tests.companion_support import (
     fly_like_report,
@@ -31,7 +32,6 @@ from tests.companion_support import (
     start_fw_sim,
     stop_gently,
 )
-from tools.bench_zenoh import two_cores
 
 DURATION_S = "160"
 # Real-time flights over real sockets: on a shared 2-core machine a run disturbed by

@@ -13,11 +13,11 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import pathlib
 import time
 
 import pytest
 
+from companion.config import config_path
 from companion.controllers.base import make_controller
 from companion.controllers.gains import Gains
 from companion.controllers.mpc import identify_time_constants
@@ -202,7 +202,7 @@ def _box_from_table_ii():
     from companion.trajectories import load_trajectory
     from sim_vehicle.vehicle import TABLE_II
 
-    box_file = pathlib.Path(__file__).parents[1] / "config" / "trajectories" / "box.toml"
+    box_file = config_path("trajectories/box.toml")
     return load_trajectory(str(box_file)).anchored(TABLE_II.north_m, TABLE_II.east_m,
                                                    TABLE_II.yaw_rad, 0.0)
 

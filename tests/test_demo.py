@@ -19,7 +19,7 @@ pytestmark = pytest.mark.flaky(reruns=2)
 def test_demo_with_three_vehicles(tmp_path) -> None:
     port = free_port()
     runs = tmp_path / "runs"
-    demo = subprocess.Popen([sys.executable, "-m", "tools.demo", "--vehicles", "3",
+    demo = subprocess.Popen([sys.executable, "-m", "fwuav_tools.demo", "--vehicles", "3",
                              "--speedup", "3", "--duration", "24", "--runs", str(runs),
                              "--zenoh-port", str(port)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

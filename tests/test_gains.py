@@ -81,7 +81,7 @@ def _nudged(value: Any) -> Any:
 
 
 def test_every_key_of_the_project_gains_reaches_some_controller(tmp_path, monkeypatch) -> None:
-    """Nudge one key of config/gains.toml at a time: some controller's gains change."""
+    """Nudge one key of companion/config/gains.toml at a time: some controller's gains change."""
     text = gains_mod.DEFAULT_GAINS_PATH.read_text(encoding="utf-8")
     data = tomllib.loads(text)
     baseline = {name: load_gains(controller=name) for name in controller_names()}
@@ -139,7 +139,7 @@ def test_precedence_defaults_tuned_file_command_line(tmp_path) -> None:
 # ---------------------------------------------------------------- through fw-reproduce
 
 def _reproduce(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "tools.reproduce", "--scenario", "circle",
+    return subprocess.run([sys.executable, "-m", "fwuav_tools.reproduce", "--scenario", "circle",
                            "--duration", "30", *args], capture_output=True, text=True,
                           timeout=300, check=False)
 

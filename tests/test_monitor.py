@@ -15,6 +15,17 @@ import time
 
 import pytest
 
+from companion.config import config_path
+from fwuav_tools.monitor import Monitor
+from fwuav_tools.monitor_view import (
+    ALERT_LEFT_OFFBOARD,
+    ALERT_LIVELINESS,
+    ALERT_STALE,
+    SeqCounter,
+    VehicleView,
+    heartbeat_mode,
+    px4_mode_name,
+)
 from mavlink_bridge.errors import LinkError
 from mavlink_bridge.relay import Relay
 from mavlink_bridge.zenoh_config import ZenohSettings, open_session
@@ -30,16 +41,6 @@ from tests.zenoh_support import (
     router,
     running,
     wait_router,
-)
-from tools.monitor import Monitor
-from tools.monitor_view import (
-    ALERT_LEFT_OFFBOARD,
-    ALERT_LIVELINESS,
-    ALERT_STALE,
-    SeqCounter,
-    VehicleView,
-    heartbeat_mode,
-    px4_mode_name,
 )
 
 MONITOR = cli("fw-monitor")
@@ -271,14 +272,14 @@ def test_once_with_no_vehicle_says_so():
 
 
 def test_acl_refuses_monitor_puts_but_lets_it_subscribe():
-    """fw-router with config/zenoh-acl-monitor.json5: a session logged in as monitor
+    """fw-router with companion/config/zenoh-acl-monitor.json5: a session logged in as monitor
     cannot put under fwuav/** (the vehicle side never sees it) while its subscription
     works, through the real fw-monitor too."""
     port = free_port()
     ep = endpoint(port)
-    vehicle_cfg = str(REPO / "config" / "zenoh-vehicle-client.json5")
-    monitor_cfg = str(REPO / "config" / "zenoh-monitor-client.json5")
-    with router(port, "--config", "config/zenoh-acl-monitor.json5") as rtr:
+    vehicle_cfg = str(config_path("zenoh-vehicle-client.json5"))
+    monitor_cfg = str(config_path("zenoh-monitor-client.json5"))
+    with router(port, "--config", "companion/config/zenoh-acl-monitor.json5") as rtr:
         wait_router(rtr)
         with pytest.raises(LinkError):  # no credentials: refused at connection
             open_session(ZenohSettings(mode="client", connect=(ep,)))

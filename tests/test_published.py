@@ -15,8 +15,8 @@ import pathlib
 
 import pytest
 
+from fwuav_tools.published import CHECKED, published_tables
 from tests.cli_support import run_module
-from tools.published import CHECKED, published_tables
 
 README = pathlib.Path(__file__).resolve().parents[1] / "README.md"
 PRINTED_STEP = {"{:.4f}": 1e-4, "{:.2f}": 1e-2}
@@ -26,7 +26,7 @@ PRINTED_STEP = {"{:.4f}": 1e-4, "{:.2f}": 1e-2}
 def flown(tmp_path_factory) -> dict:
     """fw-reproduce --scenario all's JSON, flown once for this module's tests."""
     out = tmp_path_factory.mktemp("reproduce") / "r.json"
-    r = run_module("tools.reproduce", "--scenario", "all", "--json", str(out),
+    r = run_module("fwuav_tools.reproduce", "--scenario", "all", "--json", str(out),
                    timeout_s=900.0)
     assert r.returncode == 0, r.stderr
     return json.loads(out.read_text())["scenarios"]
@@ -53,8 +53,8 @@ def test_readme_tables_are_what_fw_reproduce_flies(flown) -> None:
 def test_the_issues_targets_for_mfpc_l1(flown) -> None:
     """MFPC-L1 <= 0.10 m on the circle after 20 s and <= 0.65 m in eq 27's crosswind over
     the whole run and after 20 s, the lowest of the five there; no controller beats the
-    start's physical bound on the circle (tools.bounds, 0.277 m)."""
-    from tools.bounds import circle_start_bound
+    start's physical bound on the circle (fwuav_tools.bounds, 0.277 m)."""
+    from fwuav_tools.bounds import circle_start_bound
 
     circle, wind = flown["circle"], flown["crosswind"]
     assert circle["mfpc-l1"]["rmse_settled_m"] <= 0.10

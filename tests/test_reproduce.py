@@ -14,7 +14,7 @@ KEYS = {"rmse_m", "rmse_settled_m", "xtrack_rmse_m", "max_err_m", "compute_us_me
 
 
 def _reproduce(*args: str) -> subprocess.CompletedProcess[str]:
-    return run_module("tools.reproduce", *args, timeout_s=600.0)
+    return run_module("fwuav_tools.reproduce", *args, timeout_s=600.0)
 
 
 def test_json_shape_and_table(tmp_path) -> None:
@@ -89,7 +89,7 @@ def test_markdown_tables_are_read_back_and_checked(tmp_path) -> None:
 
 
 def test_check_names_missing_tables_and_rows() -> None:
-    from tools.published import check_published, markdown_tables
+    from fwuav_tools.published import check_published, markdown_tables
 
     rows = {"pid": {"rmse_m": 1.0, "rmse_settled_m": 0.5, "xtrack_rmse_m": 0.2,
                     "max_err_m": 3.0, "compute_us_median": 5.0, "compute_us_p99": 9.0,
@@ -109,8 +109,8 @@ def test_with_gps_noise_the_true_track_is_scored() -> None:
     below ~0.42 m (0.3 m in each of two axes), while MFPC-L1's true error after 20 s on
     the circle stays a few centimetres; the same seed gives the same flight."""
     from companion.trajectories import load_trajectory
+    from fwuav_tools.reproduce import fly
     from sim_vehicle.sensors import SensorSpec
-    from tools.reproduce import fly
 
     noisy = SensorSpec(0.3, 0.1, 0.0)
     runs = [fly("mfpc-l1", load_trajectory("circle"), "none", 60.0, seed=1,

@@ -1,4 +1,4 @@
-"""tools.robustness: the seeded-turbulence study, run as a subprocess."""
+"""fwuav_tools.robustness: the seeded-turbulence study, run as a subprocess."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from tests.cli_support import run_module
 
 
 def _run(*args: str) -> subprocess.CompletedProcess[str]:
-    return run_module("tools.robustness", *args)
+    return run_module("fwuav_tools.robustness", *args)
 
 
 def test_a_short_study_prints_and_writes_every_controller(tmp_path) -> None:
@@ -36,7 +36,7 @@ def test_all_intensities_write_and_check_the_readme_table(tmp_path) -> None:
     """--intensity all flies light, moderate and severe; --markdown writes the README's
     table, --check-readme reads it back and names a changed cell with both values."""
     md, out = tmp_path / "turbulence.md", tmp_path / "r.json"
-    from tools.published import turbulence_cell
+    from fwuav_tools.published import turbulence_cell
 
     common = ("--intensity", "all", "--seeds", "1", "--duration", "25",
               "--controllers", "pid,mfpc-l1")
@@ -60,7 +60,7 @@ def test_all_intensities_write_and_check_the_readme_table(tmp_path) -> None:
 
 
 def test_turbulence_cells_round_as_printed() -> None:
-    from tools.published import check_turbulence, turbulence_cell
+    from fwuav_tools.published import check_turbulence, turbulence_cell
 
     assert turbulence_cell({"rmse_m_mean": 0.73949, "rmse_settled_m_mean": 0.1}) == \
         "0.739 (0.100)"

@@ -6,6 +6,7 @@ import math
 
 import pytest
 
+from companion.config import config_path
 from companion.trajectories import (
     ReferencePoint,
     circle,
@@ -176,11 +177,10 @@ def test_missing_file_and_dict_api() -> None:
 
 
 def test_the_example_box_file_loads_as_a_closed_loop() -> None:
-    import pathlib
 
     from companion.trajectories import load_trajectory
 
-    path = pathlib.Path(__file__).parents[1] / "config" / "trajectories" / "box.toml"
+    path = config_path("trajectories/box.toml")
     t = load_trajectory(str(path))
     # four legs shortened by two 150 m tangents each, four quarter arcs
     assert t.length_m == pytest.approx(2 * (1200 + 900) - 8 * 150 + 2 * math.pi * 150)

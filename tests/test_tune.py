@@ -10,9 +10,9 @@ import pytest
 
 from companion.controllers import gains as gains_mod
 from companion.controllers.gains import DEFAULT_GAINS_PATH, load_gains, tomllib
-from tools import tune
-from tools.tune import Knob, Outcome
-from tools.tune_write import write_gains
+from fwuav_tools import tune
+from fwuav_tools.tune import Knob, Outcome
+from fwuav_tools.tune_write import write_gains
 
 
 def test_knob_unit_mapping_round_trips() -> None:
@@ -43,7 +43,7 @@ def test_write_back_keeps_shared_values_per_controller(tmp_path, monkeypatch) ->
 
 def test_a_tiny_search_writes_its_table(tmp_path) -> None:
     table = tmp_path / "tuning.md"
-    r = subprocess.run([sys.executable, "-m", "tools.tune", "--controllers", "pid",
+    r = subprocess.run([sys.executable, "-m", "fwuav_tools.tune", "--controllers", "pid",
                         "--budget", "2", "--jobs", "1", "--table", str(table)],
                        capture_output=True, text=True, timeout=300, check=False)
     assert r.returncode == 0, r.stderr
@@ -55,31 +55,31 @@ def test_a_search_in_the_wind_writes_its_own_file_only(tmp_path) -> None:
     """--wind/--out: a sensitivity study that leaves the project's gains alone."""
     before = DEFAULT_GAINS_PATH.read_bytes()
     out, table = tmp_path / "gains_wind.toml", tmp_path / "t.md"
-    r = subprocess.run([sys.executable, "-m", "tools.tune", "--controllers", "pid",
+    r = subprocess.run([sys.executable, "-m", "fwuav_tools.tune", "--controllers", "pid",
                         "--budget", "2", "--jobs", "1", "--wind", "steady:3,90",
                         "--out", str(out), "--table", str(table)],
                        capture_output=True, text=True, timeout=300, check=False)
     assert r.returncode == 0, r.stderr
     assert DEFAULT_GAINS_PATH.read_bytes() == before
-    assert out.read_text().startswith("# Written by `python -m tools.tune")
+    assert out.read_text().startswith("# Written by `python -m fwuav_tools.tune")
     # a whole gains file: its other tables are for a flight of every controller
     assert load_gains(out, controller="pid", flight=tune.SPACES).pid.cross_kp > 0.0
     assert "in wind steady:3,90 (a sensitivity study" in table.read_text()
 
 
 def test_a_bad_wind_is_refused_with_its_reason() -> None:
-    r = subprocess.run([sys.executable, "-m", "tools.tune", "--wind", "gale"],
+    r = subprocess.run([sys.executable, "-m", "fwuav_tools.tune", "--wind", "gale"],
                        capture_output=True, text=True, timeout=60, check=False)
     assert r.returncode == 2 and "wind" in r.stderr and "Traceback" not in r.stderr
 
 
 def test_a_no_wind_search_to_another_file_is_titled_a_sensitivity(tmp_path) -> None:
-    from tools.tune import write_table
+    from fwuav_tools.tune import write_table
 
     outcome = Outcome("pid", 1.0, 0.5, 3, {"pid.along_kp": 0.5}, 1.0)
     protocol, other = tmp_path / "a.md", tmp_path / "b.md"
-    write_table(protocol, [outcome], "none", "python -m tools.tune --write")
-    write_table(other, [outcome], "none", "python -m tools.tune --out x.toml", "x.toml")
+    write_table(protocol, [outcome], "none", "python -m fwuav_tools.tune --write")
+    write_table(other, [outcome], "none", "python -m fwuav_tools.tune --out x.toml", "x.toml")
     assert "frozen for every other scenario" in protocol.read_text()
     assert "(a sensitivity study, not the protocol)" in other.read_text()
     assert "its gains went to x.toml" in other.read_text()

@@ -37,7 +37,7 @@ def cli(name: str) -> list[str]:
     script = BIN / name
     if script.exists():
         return [str(script)]
-    module = {"fw-monitor": "tools.monitor", "fw-router": "mavlink_bridge.router_cli",
+    module = {"fw-monitor": "fwuav_tools.monitor", "fw-router": "mavlink_bridge.router_cli",
               "fw-relay": "mavlink_bridge.relay_cli"}[name]
     return [sys.executable, "-m", module]
 

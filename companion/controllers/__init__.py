@@ -1,7 +1,7 @@
 """Trajectory controllers: PID, MFAC, MFPC-PD, MFPC-L1 (the paper's) and a model-based MPC.
 
     from companion.controllers import make_controller
-    ctl = make_controller("mfpc-l1")          # gains from config/gains.toml
+    ctl = make_controller("mfpc-l1")          # gains from companion/config/gains.toml
     ctl.reset(state, trajectory.reference(state.time_s, ctl.preview_s))
     cmd = ctl.step(state, trajectory.reference(state.time_s, ctl.preview_s))  # -> GuidanceCommand
 

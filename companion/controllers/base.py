@@ -94,7 +94,7 @@ class SampledController(Controller):
     itself, the laws fly that wind better (MFPC-L1 4.88 -> 3.60 m, MPC 5.71 -> 3.67 m)
     but worse in severe Dryden turbulence (MFPC-L1 11.0 -> 27.9 m, PID 11.6 -> 27.7 m):
     gusts move the airspeed by metres per second and the bound drags the command along,
-    which the rate limit then holds. So it is off in config/gains.toml; with the rate
+    which the rate limit then holds. So it is off in companion/config/gains.toml; with the rate
     bound on the ground speed (below) the catch-ups it shortened do not happen
     (docs/crosswind.md). Only a reported airspeed counts
     (the ground speed differs from it by the wind); without one the lead is not bounded.

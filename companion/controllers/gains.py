@@ -1,7 +1,7 @@
-"""All controller gains, typed, from one TOML file (config/gains.toml).
+"""All controller gains, typed, from one TOML file (companion/config/gains.toml).
 
 Precedence, lowest first (docs/tuning.md):
-1. the project's defaults: the plain tables of config/gains.toml ([limits], [ppd], ...);
+1. the project's defaults: the plain tables of companion/config/gains.toml ([limits], [ppd], ...);
 2. the flown controller's tuned values: its [<section>.<shared>] sub-tables there;
 3. the user's file (`--gains FILE`): its plain tables, then its own sub-tables for that
    controller ([mfpc_l1.mfpc]) over them;
@@ -19,6 +19,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, fields
 from typing import Any, get_type_hints
 
+from companion.config import config_path
 from mavlink_bridge.errors import ConfigError
 
 try:
@@ -26,7 +27,7 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
-DEFAULT_GAINS_PATH = pathlib.Path(__file__).resolve().parents[2] / "config" / "gains.toml"
+DEFAULT_GAINS_PATH = config_path("gains.toml")
 
 Matrix2 = tuple[tuple[float, float], tuple[float, float]]
 
@@ -364,7 +365,7 @@ def gains_from_dict(data: dict[str, Any], controller: str | None = None) -> Gain
     """Build and validate from parsed TOML with shared sub-tables resolved.
 
     Every section must be there and have no unknown key. A shared section missing keys
-    (config/gains.toml leaves to each controller what it tunes) is None, unless
+    (companion/config/gains.toml leaves to each controller what it tunes) is None, unless
     `controller` reads it: then the missing key is refused by name.
     """
     kwargs = {}

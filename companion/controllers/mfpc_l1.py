@@ -7,7 +7,7 @@ course_lead_max_rad of the measured track (anti-windup). The rolling optimisatio
 mfpc.py adds its input v*(k) on top (u = u_c + v*), predicting with this law in the
 loop: its turn-rate feed-forward V kappa and its feedback on the predicted offset.
 
-`turn_preview_s` > 0 (not the paper's law, off in config/gains.toml) takes kappa in
+`turn_preview_s` > 0 (not the paper's law, off in companion/config/gains.toml) takes kappa in
 V kappa from the path that far ahead: the course loop lags a change of turn rate by
 about its time constant, so a feed-forward that switches where the path's curvature
 switches always turns late. The offset e and p stay the current circle's. On one

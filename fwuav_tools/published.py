@@ -138,7 +138,7 @@ TURBULENCE_HEADER_START = "| controller | light | moderate | severe |"
 
 
 def turbulence_cell(row: Row) -> str:
-    """'mean (mean after 20 s)' of a tools.robustness row, as the README prints it: three
+    """'mean (mean after 20 s)' of a fwuav_tools.robustness row, as the README prints it: three
     decimals below 10 m, four significant digits above."""
     def fmt(v: object) -> str:
         if not isinstance(v, (int, float)) or not math.isfinite(v):

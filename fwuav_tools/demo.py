@@ -30,8 +30,8 @@ import time
 from collections.abc import Iterator, Sequence
 
 from companion.trajectories import load_trajectory
+from fwuav_tools.reproduce import PAPER_RMSE_M, fly
 from mavlink_bridge.errors import FwUavError
-from tools.reproduce import PAPER_RMSE_M, fly
 
 COMPANION_PORT = 14540
 
@@ -55,7 +55,7 @@ def _bin(name: str) -> list[str]:
     script = pathlib.Path(sys.executable).parent / name
     return [str(script)] if script.exists() else [sys.executable, "-m", {
         "fw-sim": "sim_vehicle.cli", "fw-companion": "companion.cli",
-        "fw-monitor": "tools.monitor", "fw-router": "mavlink_bridge.router_cli"}[name]]
+        "fw-monitor": "fwuav_tools.monitor", "fw-router": "mavlink_bridge.router_cli"}[name]]
 
 
 class Processes:

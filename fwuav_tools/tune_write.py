@@ -1,4 +1,4 @@
-"""Write tuned gains back into config/gains.toml, keeping its layout and comments.
+"""Write tuned gains back into companion/config/gains.toml, keeping its layout and comments.
 
 A knob of a controller's own section replaces that key's value in place; a knob of a
 shared section (ppd, mfpc) goes into the controller's `[<section>.<shared>]` sub-table,
@@ -70,6 +70,6 @@ def write_gains(path: pathlib.Path, outcomes: Iterable[Any]) -> None:
     for table, values in pending.items():
         if not values:
             continue
-        lines += ["", f"[{table}]                # tuned by tools/tune.py"]
+        lines += ["", f"[{table}]                # tuned by fwuav_tools/tune.py"]
         lines += [f"{k} = {_fmt(v)}" for k, v in values.items()]
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")

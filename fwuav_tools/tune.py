@@ -1,13 +1,13 @@
 """The one gain search every controller gets: same budget, same method, same objective.
 
-    python -m tools.tune [--controllers ...] [--budget N] [--jobs J] [--seed S]
+    python -m fwuav_tools.tune [--controllers ...] [--budget N] [--jobs J] [--seed S]
                          [--sweep K] [--table docs/tuning.md] [--write | --out FILE]
                          [--wind SPEC]
 
 Scenario: the no-wind circle only; the other scenarios fly the gains frozen here.
 `--wind crosswind --out FILE --table T` runs the same search in eq 27's wind and writes
 its gains to FILE, for a sensitivity study (what each law reaches when tuned in the
-wind, `fw-reproduce --gains FILE`); it never touches config/gains.toml.
+wind, `fw-reproduce --gains FILE`); it never touches companion/config/gains.toml.
 Objective: J = RMSE over the run + RMSE after 20 s from the Table II start (both targets
 of the paper's table) + RMSE after 20 s from a start 10 m outside the circle (so that a
 gain set that only works from a perfect start is not picked); a diverged flight scores
@@ -21,7 +21,7 @@ estimator for MFAC and MFPC, the rolling optimisation for MFPC-PD/-L1), within r
 wide enough to contain its best; values of shared sections are written per
 controller (`[<controller>.<shared>]` sub-tables) so tuning one never retunes another.
 The result table goes to docs/tuning.md; --write puts the best gains in
-config/gains.toml.
+companion/config/gains.toml.
 """
 
 from __future__ import annotations
@@ -46,11 +46,11 @@ from companion.controllers.gains import (
 )
 from companion.flight_loop import FlightLoop, fly_in_process
 from companion.trajectories import load_trajectory
+from fwuav_tools.reproduce import fly
 from mavlink_bridge.errors import ConfigError
 from mavlink_bridge.vocabulary import VehicleState
 from sim_vehicle.vehicle import TABLE_II, SimVehicle
 from sim_vehicle.wind import parse_wind
-from tools.reproduce import fly
 
 OFFSET_M = 10.0
 
@@ -217,7 +217,7 @@ def write_table(path: pathlib.Path, outcomes: list[Outcome], wind: str, command:
     elif wind == "none":
         title = "# Gain search on the no-wind circle (a sensitivity study, not the protocol)"
         scope = (f"no-wind circle only); its gains went to {out}, not to "
-                 "config/gains.toml: they show what another budget or start reaches.")
+                 "companion/config/gains.toml: they show what another budget or start reaches.")
     else:
         title = f"# Gain search in wind {wind} (a sensitivity study, not the protocol)"
         scope = (f"circle in wind {wind}); these gains are not the project's: they show "
@@ -241,7 +241,7 @@ def write_table(path: pathlib.Path, outcomes: list[Outcome], wind: str, command:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="tools.tune", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="fwuav_tools.tune", description=__doc__.splitlines()[0])
     p.add_argument("--controllers", default=",".join(SPACES))
     p.add_argument("--budget", type=int, default=60, help="flights per controller")
     p.add_argument("--jobs", type=int, default=2, help="controllers searched in parallel")
@@ -254,18 +254,18 @@ def main(argv: list[str] | None = None) -> int:
     out = p.add_mutually_exclusive_group()
     out.add_argument("--write", action="store_true", help="write the best gains back")
     out.add_argument("--out", metavar="FILE",
-                     help="write config/gains.toml with the best gains to FILE instead")
+                     help="write companion/config/gains.toml with the best gains to FILE instead")
     args = p.parse_args(argv)
     names = [c for c in args.controllers.split(",") if c]
     unknown = [c for c in names if c not in SPACES]
     if unknown or args.budget < 1 or args.sweep < 0:
-        print(f"tools.tune: error: unknown controller(s) {unknown}, budget < 1 or sweep < 0",
+        print(f"fwuav_tools.tune: error: unknown controller(s) {unknown}, budget < 1 or sweep < 0",
               file=sys.stderr)
         return 2
     try:
         parse_wind(args.wind)
     except ConfigError as exc:
-        print(f"tools.tune: error: {exc}", file=sys.stderr)
+        print(f"fwuav_tools.tune: error: {exc}", file=sys.stderr)
         return 2
     base = tomllib.loads(DEFAULT_GAINS_PATH.read_text(encoding="utf-8"))
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
@@ -275,16 +275,17 @@ def main(argv: list[str] | None = None) -> int:
     for o in outcomes:
         print(f"{o.controller:<8} J {o.start_j:.4f} -> {o.best_j:.4f} in {o.evaluations} "
               f"flights ({o.wall_s:.0f} s)")
-    command = " ".join(["python -m tools.tune", *(argv if argv is not None else sys.argv[1:])])
+    given = argv if argv is not None else sys.argv[1:]
+    command = " ".join(["python -m fwuav_tools.tune", *given])
     write_table(pathlib.Path(args.table), outcomes, args.wind, command, args.out)
     if args.write or args.out:
-        from tools.tune_write import write_gains
+        from fwuav_tools.tune_write import write_gains
 
         target = DEFAULT_GAINS_PATH
         if args.out:
             target = pathlib.Path(args.out)
             target.write_text(f"# Written by `{command}`: a sensitivity study's "
-                              "gains, not the project's (config/gains.toml).\n"
+                              "gains, not the project's (companion/config/gains.toml).\n"
                               + DEFAULT_GAINS_PATH.read_text(encoding="utf-8"),
                               encoding="utf-8")
         write_gains(target, outcomes)

@@ -1,6 +1,6 @@
 """Beyond the paper: every controller, on its frozen no-wind gains, in seeded turbulence.
 
-    python -m tools.robustness [--intensity light|moderate|severe|all] [--seeds N]
+    python -m fwuav_tools.robustness [--intensity light|moderate|severe|all] [--seeds N]
                                [--controllers pid,...] [--duration S] [--gains FILE]
                                [--json FILE] [--markdown FILE] [--check-readme README.md]
 
@@ -11,7 +11,7 @@ RMSE. One seed is one gust history, the same for every controller. Nothing here 
 tuned in turbulence: the gains are the ones the no-wind search froze. `--intensity all`
 flies the three intensities of the README's table; --markdown writes that table and
 --check-readme exits 1 naming each of its cells that the run does not give
-(tools/published.py).
+(fwuav_tools/published.py).
 """
 
 from __future__ import annotations
@@ -24,10 +24,10 @@ import sys
 
 from companion.controllers.gains import load_gains
 from companion.trajectories import load_trajectory
+from fwuav_tools.published import check_turbulence, read_readme, report_check, turbulence_table
+from fwuav_tools.reproduce import DEFAULT_CONTROLLERS, check_duration, fly, parse_controllers
 from mavlink_bridge.errors import FwUavError
 from sim_vehicle.wind import DRYDEN_SIGMAS
-from tools.published import check_turbulence, read_readme, report_check, turbulence_table
-from tools.reproduce import DEFAULT_CONTROLLERS, check_duration, fly, parse_controllers
 
 INTENSITIES = ("light", "moderate", "severe")
 
@@ -52,13 +52,14 @@ def study(controllers: list[str], intensity: str, seeds: int, duration_s: float,
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="tools.robustness", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="fwuav_tools.robustness", description=__doc__.splitlines()[0])
     p.add_argument("--intensity", choices=[*sorted(DRYDEN_SIGMAS), "all"], default="moderate",
                    help="one intensity, or all three (the README's table)")
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--controllers", default=",".join(DEFAULT_CONTROLLERS))
     p.add_argument("--duration", type=float, default=160.0, metavar="S")
-    p.add_argument("--gains", metavar="FILE", help="gains TOML on top of config/gains.toml")
+    p.add_argument("--gains", metavar="FILE",
+                   help="gains TOML on top of companion/config/gains.toml")
     p.add_argument("--json", metavar="FILE")
     p.add_argument("--markdown", metavar="FILE", help="write the README's turbulence table")
     p.add_argument("--check-readme", metavar="README.md",
@@ -73,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
             load_gains(args.gains, controller=name, flight=controllers)
         readme = None if args.check_readme is None else read_readme(args.check_readme)
     except FwUavError as exc:
-        sys.stderr.write(f"tools.robustness: error: {exc}\n")
+        sys.stderr.write(f"fwuav_tools.robustness: error: {exc}\n")
         return 2
     intensities = INTENSITIES if args.intensity == "all" else (args.intensity,)
     results = {}
@@ -88,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.markdown:
         pathlib.Path(args.markdown).write_text(turbulence_table(results))
     if readme is not None:
-        return report_check("tools.robustness", args.check_readme,
+        return report_check("fwuav_tools.robustness", args.check_readme,
                             check_turbulence(readme, results))
     return 0
 

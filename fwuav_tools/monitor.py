@@ -25,6 +25,7 @@ from typing import Any, TextIO
 
 import zenoh
 
+from fwuav_tools.monitor_view import VehicleView, heartbeat_mode
 from mavlink_bridge import keys
 from mavlink_bridge.errors import ConfigError, FwUavError
 from mavlink_bridge.relay import STATE_PAYLOAD_FIELDS, TRACKING_PAYLOAD_FIELDS
@@ -34,7 +35,6 @@ from mavlink_bridge.zenoh_config import (
     open_session,
     settings_from_args,
 )
-from tools.monitor_view import VehicleView, heartbeat_mode
 
 OUTPUT_PERIOD_S = 1.0
 TICK_S = 0.1

@@ -77,8 +77,8 @@ def bench_sim(repeats: int) -> dict[str, object]:
 
 def _sections() -> dict[str, Section]:
     sections: dict[str, Section] = {"sim": bench_sim}
-    from tools.bench_controllers import bench_controllers
-    from tools.bench_zenoh import bench_zenoh
+    from fwuav_tools.bench_controllers import bench_controllers
+    from fwuav_tools.bench_zenoh import bench_zenoh
 
     sections["controllers"] = bench_controllers
     sections["zenoh"] = bench_zenoh

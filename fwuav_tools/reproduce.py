@@ -13,7 +13,7 @@ circle in eq 27's wind). A run with --trajectory is named by the file's stem; it
 is anchored at the vehicle's start, as the companion anchors it over MAVLink.
 --markdown writes the tables in the README's form; --check-readme compares the flown
 figures with that README's tables and exits 1 listing each one that differs
-(tools/published.py).
+(fwuav_tools/published.py).
 """
 
 from __future__ import annotations
@@ -31,11 +31,11 @@ from companion.controllers.base import controller_names, make_controller
 from companion.controllers.gains import SHARED_SECTIONS, Gains, load_gains, tomllib
 from companion.flight_loop import FlightLoop, FlightResult, TrackingSample, fly_in_process
 from companion.trajectories import SegmentPath, Trajectory, load_trajectory
+from fwuav_tools.published import check_published, markdown_tables, read_readme, report_check
 from mavlink_bridge.errors import FwUavError
 from sim_vehicle.sensors import SensorSpec, parse_gps_noise
 from sim_vehicle.vehicle import TABLE_II, SimVehicle
 from sim_vehicle.wind import parse_wind
-from tools.published import check_published, markdown_tables, read_readme, report_check
 
 PAPER_RMSE_M: dict[str, dict[str, float]] = {
     "circle": {"pid": 13.0635, "mfac": 2.2665, "mfpc-pd": 0.5843, "mfpc-l1": 0.0855},
@@ -166,7 +166,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wind", metavar="SPEC", help="override the scenario's wind")
     p.add_argument("--duration", type=float, default=160.0, metavar="S")
     p.add_argument("--gains", metavar="FILE",
-                   help="gains TOML over config/gains.toml and each controller's tuned values")
+                   help="gains TOML over companion/config/gains.toml and each controller's "
+                        "tuned values")
     p.add_argument("--gain", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="one gain over --gains, a TOML value (repeatable), e.g. "
                         "mfpc.q_along=10")
@@ -197,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
                                   overrides=overrides)
                  for name in controllers}  # a bad gains file is refused before any flight
         if args.plot:
-            from tools import plots
+            from fwuav_tools import plots
         readme = None if args.check_readme is None else read_readme(args.check_readme)
     except (FwUavError, ImportError) as exc:
         sys.stderr.write(f"fw-reproduce: error: {exc}\n")
@@ -219,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
         print_table(scenario.name, runs)
         results[scenario.name] = {r.controller: _row(r.result) for r in runs}
         if args.plot:
-            from tools import plots
+            from fwuav_tools import plots
 
             plots.plot_scenario(pathlib.Path(args.plot), scenario.name, runs,
                                 load_trajectory(scenario.trajectory))
