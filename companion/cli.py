@@ -140,10 +140,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=_positive, default=10.0, metavar="S",
                    help="wall seconds to wait for heartbeat, OFFBOARD, telemetry (default 10)")
     p.add_argument("--gains", metavar="FILE",
-                   help="override keys of config/gains.toml (the trajectory controller's "
-                        "gains and the shared limits)")
+                   help="gains TOML over the project's defaults and the controller's tuned "
+                        "values (docs/tuning.md); an unknown or unread key is refused")
     p.add_argument("--attitude-gains", metavar="FILE",
-                   help="override keys of config/attitude_loop.toml (--setpoint attitude)")
+                   help="keys over companion/config/attitude_loop.toml (attitude setpoints)")
     p.add_argument("--sysid", type=_system_id, default=1, metavar="N",
                    help="our MAVLink system id (default 1, the vehicle's; component 191)")
     p.add_argument("--cpu", type=int, metavar="N",

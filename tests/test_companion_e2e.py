@@ -4,7 +4,7 @@ Each flight is the paper's circle with MFPC-L1, 160 s of vehicle time, flown the
 real firmware accepts it: the PX4 personality with attitude setpoints (the default),
 the ArduPlane personality with GUIDED commands and with attitude setpoints. Two
 reference figures stand beside each:
-- fw-reproduce's in-process flight from Table II (tools.reproduce.fly): the MAVLink
+- fw-reproduce's in-process flight from Table II (fwuav_tools.reproduce.fly): the MAVLink
   flight starts wherever the loiter has taken the vehicle, so the whole-run RMSE may
   differ by that start (10 % or 5 cm), the RMSE after 20 s by 10 % or 1 cm;
 - the same anchor flown in-process (fly_like_report, PX4 personality only): the
@@ -26,10 +26,10 @@ from pathlib import Path
 import pytest
 
 from companion.trajectories import load_trajectory
+from fwuav_tools.bench_zenoh import two_cores
+from fwuav_tools.reproduce import fly
 from tests.bridge_support import free_port
 from tests.companion_support import fly_like_report, run_companion, start_fw_sim, stop_gently
-from tools.bench_zenoh import two_cores
-from tools.reproduce import fly
 
 DURATION_S = 160.0
 # Real-time flights over real sockets: on a shared 2-core machine a run disturbed by
