@@ -2,7 +2,7 @@
 
 The project is installed into a fresh venv that sees this interpreter's site-packages
 (numpy, scipy, osqp, zenoh, pymavlink are not downloaded again; the source tree is not
-on its path), then fw-reproduce flies the README's circle figure for MFPC-L1 from another
+on its path), then fw-reproduce flies the published circle figure for MFPC-L1 from another
 directory, reading gains.toml from the installed package, and `pip check` is clean.
 pip builds the wheel in an isolated environment, as a user's `pip install .` does, so the
 build backend (setuptools) comes from the package index or pip's cache.
@@ -56,7 +56,7 @@ def test_a_plain_pip_install_flies_the_published_figure(tmp_path) -> None:
     assert gains_found == "True" and generic == "None"
 
     r = _run([str(venv / "bin" / "fw-reproduce"), "--scenario", "circle", "--controllers",
-              "mfpc-l1", "--check-readme", str(SOURCE / "README.md")], elsewhere)
+              "mfpc-l1", "--check-readme", str(SOURCE / "docs" / "results.md")], elsewhere)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "every published figure of these runs agrees" in r.stdout
     r = _run([str(python), "-m", "pip", "check"], elsewhere)
