@@ -57,6 +57,7 @@ from companion.trajectories import SegmentPath, load_trajectory
 from companion.zenoh_out import ZenohTelemetry
 from mavlink_bridge import ids
 from mavlink_bridge.autopilots import AUTOPILOT_CHOICES
+from mavlink_bridge.cli_common import ToolParser
 from mavlink_bridge.errors import ConfigError, FwUavError, LinkError
 from mavlink_bridge.link import Link
 from mavlink_bridge.logs import add_logging_arguments, setup_logging
@@ -70,12 +71,6 @@ DEFAULT_CONTROLLER = "mfpc-l1"
 DEFAULT_TRAJECTORY = "circle"
 T = TypeVar("T")
 R = TypeVar("R")
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2, as for every bad input
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(EXIT_USAGE)
 
 
 def _positive(text: str) -> float:
@@ -96,9 +91,8 @@ def _system_id(text: str) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     doc = __doc__ or ""
-    p = _Parser(prog=PROG, description=doc.splitlines()[0],
-                epilog=doc[doc.index("Exit status:"):],
-                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = ToolParser(prog=PROG, description=doc.splitlines()[0],
+                   epilog=doc[doc.index("Exit status:"):])
     p.add_argument("--connect", default=DEFAULT_CONNECT, metavar="URL",
                    help=f"autopilot connection string (default {DEFAULT_CONNECT})")
     p.add_argument("--controller", default=DEFAULT_CONTROLLER, metavar="NAME",
@@ -135,7 +129,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fly a step test instead of a trajectory (40 s: airspeed, then "
                         "course steps from where the vehicle is) and print the inner "
                         "loop's lags as the MPC's [mpc] gains")
-    p.add_argument("--report", metavar="FILE", help="write the flight report (JSON) here")
+    p.add_argument("--report", "--json", dest="report", metavar="FILE",
+                   help="write the flight report (JSON) here (- for stdout; the summary "
+                        "then goes to stderr)")
     p.add_argument("--tlog", metavar="FILE", help="record both directions as a .tlog")
     p.add_argument("--timeout", type=_positive, default=10.0, metavar="S",
                    help="wall seconds to wait for heartbeat, OFFBOARD, telemetry (default 10)")
@@ -239,7 +235,7 @@ def _prepare(args: argparse.Namespace) -> tuple[CompanionSession, Link, ZenohTel
     others = _other_cores(args.cpu)
     _pin(args.cpu)
     zenoh_settings = None if args.no_zenoh else settings_from_args(args)
-    if args.report is not None:
+    if args.report not in (None, "-"):
         check_writable(args.report, "--report")
     controller, path, config = _flight_plan(args)
     attitude = None
@@ -330,7 +326,8 @@ def main(argv: list[str] | None = None) -> int:
                           identified)
     if args.report is not None:
         write_report(report, args.report)
-    print(report.summary(), file=sys.stderr if args.dry_run else sys.stdout)
+    to_stderr = args.dry_run or args.report == "-"
+    print(report.summary(), file=sys.stderr if to_stderr else sys.stdout)
     if outcome.takeover is not None:
         sys.stderr.write(f"{PROG}: {outcome.takeover.line()}; nothing more commanded\n")
     if identified is not None:

@@ -32,6 +32,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -162,7 +163,12 @@ def check_writable(path: str | os.PathLike[str], flag: str) -> None:
 
 
 def write_report(report: FlightReport, path: str | os.PathLike[str]) -> None:
-    """Write the JSON atomically (a partial file never replaces a good one)."""
+    """Write the JSON atomically (a partial file never replaces a good one); '-' is
+    stdout."""
+    if os.fspath(path) == "-":
+        sys.stdout.write(json.dumps(report.as_dict(), indent=2, allow_nan=False) + "\n")
+        sys.stdout.flush()
+        return
     tmp = f"{os.fspath(path)}.tmp"
     with open(tmp, "w", encoding="utf-8") as f:
         json.dump(report.as_dict(), f, indent=2, allow_nan=False)

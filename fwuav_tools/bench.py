@@ -9,7 +9,6 @@ per-step cost of the float dynamics and of their numpy twin.
 
 from __future__ import annotations
 
-import argparse
 import json
 import statistics
 import sys
@@ -18,6 +17,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from mavlink_bridge.cli_common import ToolParser, json_output
 from sim_vehicle.dynamics import Dynamics
 from sim_vehicle.dynamics_numpy import NumpyDynamics
 from sim_vehicle.guidance import OrbitGuidance, paper_circle
@@ -98,9 +98,10 @@ def _print_table(results: dict[str, dict[str, object]]) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     sections = _sections()
-    parser = argparse.ArgumentParser(prog="fw-bench", description=__doc__.splitlines()[0])
+    parser = ToolParser(prog="fw-bench", description=__doc__.splitlines()[0])
     parser.add_argument("--only", choices=sorted(sections), help="run one section")
-    parser.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    parser.add_argument("--json", metavar="FILE",
+                        help="also write the figures as JSON (- for stdout)")
     parser.add_argument("--repeats", type=int, default=5, help="repeats per figure (median)")
     args = parser.parse_args(argv)
     if args.repeats < 1:
@@ -114,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         results.update(_as_sections(name, sections[name](args.repeats)))
     _print_table(results)
     if args.json:
-        with open(args.json, "w", encoding="utf-8") as fh:
+        with json_output(args.json) as fh:
             json.dump(results, fh, indent=2)
             fh.write("\n")
     return 0

@@ -36,13 +36,14 @@ from collections.abc import Iterator, Sequence
 from companion.trajectories import load_trajectory
 from fwuav_tools.reproduce import PAPER_RMSE_M, fly
 from mavlink_bridge.autopilots import SETPOINT_MODES
+from mavlink_bridge.cli_common import ToolParser
 from mavlink_bridge.errors import FwUavError
 
 COMPANION_PORT = 14540
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="fw-demo", description=__doc__.splitlines()[0])
+    p = ToolParser(prog="fw-demo", description=__doc__.splitlines()[0])
     p.add_argument("--speedup", type=float, default=5.0, help="emulator speed-up (default 5)")
     p.add_argument("--trajectory", default="circle", help="circle, s-curve or FILE.toml")
     p.add_argument("--controller", default="mfpc-l1")

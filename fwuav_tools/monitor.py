@@ -5,14 +5,15 @@ Subscribes to fwuav/*/state, fwuav/*/tracking, the liveliness tokens fwuav/*/ali
 mavlink/*/*/HEARTBEAT. Once a second it prints, per vehicle: mode, armed, position,
 altitude, airspeed, course, tracking error now and its RMSE so far, controller compute
 time, message rate, samples received and lost (sequence gaps), age of the last sample.
-A table refreshed in place on a terminal, one line per vehicle otherwise, or JSON
-lines with --json. Alerts (stderr line + "alerts" field): liveliness lost, samples
-stopped for 2 s, vehicle left OFFBOARD.
+A table refreshed in place on a terminal, one line per vehicle otherwise, and JSON
+lines with --json FILE (- for stdout, instead of the view). Alerts (stderr line +
+"alerts" field): liveliness lost, samples stopped for 2 s, vehicle left OFFBOARD.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import math
@@ -27,6 +28,7 @@ import zenoh
 
 from fwuav_tools.monitor_view import VehicleView, heartbeat_mode
 from mavlink_bridge import keys
+from mavlink_bridge.cli_common import ToolParser, json_output
 from mavlink_bridge.errors import ConfigError, FwUavError
 from mavlink_bridge.relay import STATE_PAYLOAD_FIELDS, TRACKING_PAYLOAD_FIELDS
 from mavlink_bridge.zenoh_config import (
@@ -248,15 +250,19 @@ def query_status(session: zenoh.Session, sysid: int | None, timeout_s: float) ->
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ToolParser(
         prog="fw-monitor", description="Watch vehicles' telemetry on Zenoh (headless)."
     )
-    parser.add_argument("--sysid", type=int, default=None, help="only this vehicle (1..255)")
-    parser.add_argument("--duration", type=float, default=None, metavar="S",
-                        help="exit after S seconds (default: until SIGINT/SIGTERM)")
+    parser.add_argument("--vehicle", type=int, default=None, metavar="N",
+                        help="only the vehicle of system id N (1..255)")
+    parser.add_argument("--wall-time", type=float, default=None, metavar="S",
+                        help="exit after S seconds of wall time (default: until SIGINT/"
+                             "SIGTERM)")
     parser.add_argument("--once", action="store_true",
                         help="query every vehicle's status once, print it and exit")
-    parser.add_argument("--json", action="store_true", help="one JSON object per line")
+    parser.add_argument("--json", metavar="FILE", default=None,
+                        help="one JSON object per vehicle and second to FILE (- for stdout, "
+                             "instead of the view)")
     parser.add_argument("--record", metavar="FILE.csv", default=None,
                         help="write every state and tracking sample to CSV")
     parser.add_argument("--query-timeout", type=float, default=2.0, metavar="S",
@@ -266,21 +272,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _validate(ns: argparse.Namespace) -> None:
-    if ns.sysid is not None and not 1 <= ns.sysid <= 255:
-        raise ConfigError(f"--sysid: {ns.sysid} is not a MAVLink system id (1..255)")
-    if ns.duration is not None and not (math.isfinite(ns.duration) and ns.duration > 0):
-        raise ConfigError(f"--duration: {ns.duration} must be > 0 seconds")
+    if ns.vehicle is not None and not 1 <= ns.vehicle <= 255:
+        raise ConfigError(f"--vehicle: {ns.vehicle} is not a MAVLink system id (1..255)")
+    if ns.wall_time is not None and not (math.isfinite(ns.wall_time) and ns.wall_time > 0):
+        raise ConfigError(f"--wall-time: {ns.wall_time} must be > 0 seconds")
     if not (math.isfinite(ns.query_timeout) and ns.query_timeout > 0):
         raise ConfigError(f"--query-timeout: {ns.query_timeout} must be > 0 seconds")
 
 
-def run_once(session: zenoh.Session, ns: argparse.Namespace, out: TextIO) -> int:
+def run_once(session: zenoh.Session, ns: argparse.Namespace, out: TextIO,
+             json_out: TextIO | None) -> int:
     time.sleep(0.3)  # let the remote queryables' declarations arrive
-    statuses = query_status(session, ns.sysid, ns.query_timeout)
+    statuses = query_status(session, ns.vehicle, ns.query_timeout)
     for status in statuses:
-        if ns.json:
-            out.write(json.dumps(status) + "\n")
-        else:
+        if json_out is not None:
+            json_out.write(json.dumps(status) + "\n")
+        if json_out is not out:
             out.write(" ".join(f"{k}={_fmt(v, '')}" for k, v in status.items()) + "\n")
     out.flush()
     if not statuses:
@@ -290,9 +297,9 @@ def run_once(session: zenoh.Session, ns: argparse.Namespace, out: TextIO) -> int
 
 
 def run_watch(session: zenoh.Session, ns: argparse.Namespace, out: TextIO,
-              stop: threading.Event) -> int:
+              stop: threading.Event, json_out: TextIO | None) -> int:
     recorder = Recorder(ns.record) if ns.record else None
-    monitor = Monitor(session, ns.sysid, recorder)
+    monitor = Monitor(session, ns.vehicle, recorder)
     monitor.start()
     start = time.monotonic()
     next_out = start + OUTPUT_PERIOD_S
@@ -302,11 +309,15 @@ def run_watch(session: zenoh.Session, ns: argparse.Namespace, out: TextIO,
                 print(f"fw-monitor: ALERT sysid {sysid} {text}", file=sys.stderr, flush=True)
             now = time.monotonic()
             if now >= next_out:
-                emit(monitor.summaries(now - start), now - start, ns.json, out)
+                summaries = monitor.summaries(now - start)
+                if json_out is not None:
+                    emit(summaries, now - start, True, json_out)
+                if json_out is not out:
+                    emit(summaries, now - start, False, out)
                 if recorder is not None:
                     recorder.flush()
                 next_out += OUTPUT_PERIOD_S
-            if ns.duration is not None and now - start >= ns.duration:
+            if ns.wall_time is not None and now - start >= ns.wall_time:
                 break
             stop.wait(TICK_S)
     finally:
@@ -328,9 +339,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
     try:
-        if ns.once:
-            return run_once(session, ns, sys.stdout)
-        return run_watch(session, ns, sys.stdout, stop)
+        with contextlib.ExitStack() as stack:
+            json_out = None if ns.json is None else stack.enter_context(json_output(ns.json))
+            if ns.once:
+                return run_once(session, ns, sys.stdout, json_out)
+            return run_watch(session, ns, sys.stdout, stop, json_out)
+    except OSError as exc:
+        print(f"fw-monitor: --json {ns.json}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     except FwUavError as exc:
         print(f"fw-monitor: {exc}", file=sys.stderr)
         return 2

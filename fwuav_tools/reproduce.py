@@ -32,6 +32,7 @@ from companion.controllers.gains import SHARED_SECTIONS, Gains, load_gains, toml
 from companion.flight_loop import FlightLoop, FlightResult, TrackingSample, fly_in_process
 from companion.trajectories import SegmentPath, Trajectory, load_trajectory
 from fwuav_tools.published import check_published, markdown_tables, read_readme, report_check
+from mavlink_bridge.cli_common import ToolParser, json_output
 from mavlink_bridge.errors import FwUavError
 from sim_vehicle.sensors import SensorSpec, parse_gps_noise
 from sim_vehicle.vehicle import TABLE_II, SimVehicle
@@ -159,7 +160,7 @@ def print_table(scenario: str, runs: Sequence[Run]) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="fw-reproduce", description=__doc__.splitlines()[0])
+    p = ToolParser(prog="fw-reproduce", description=__doc__.splitlines()[0])
     p.add_argument("--scenario", choices=[*SCENARIOS, "all"], default="all")
     p.add_argument("--controllers", default=",".join(DEFAULT_CONTROLLERS))
     p.add_argument("--trajectory", metavar="FILE.toml", help="fly this trajectory instead")
@@ -171,7 +172,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gain", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="one gain over --gains, a TOML value (repeatable), e.g. "
                         "mfpc.q_along=10")
-    p.add_argument("--json", metavar="FILE", help="write the results as JSON")
+    p.add_argument("--json", metavar="FILE", help="write the results as JSON (- for stdout)")
     p.add_argument("--plot", metavar="DIR", help="write PNG plots (needs matplotlib)")
     p.add_argument("--markdown", metavar="FILE", help="write the tables in the README's form")
     p.add_argument("--check-readme", metavar="README.md",
@@ -225,7 +226,8 @@ def main(argv: list[str] | None = None) -> int:
             plots.plot_scenario(pathlib.Path(args.plot), scenario.name, runs,
                                 load_trajectory(scenario.trajectory))
     if args.json:
-        pathlib.Path(args.json).write_text(json.dumps({"scenarios": results}, indent=2) + "\n")
+        with json_output(args.json) as out:
+            out.write(json.dumps({"scenarios": results}, indent=2) + "\n")
     if args.markdown:
         pathlib.Path(args.markdown).write_text(markdown_tables(results, PAPER_RMSE_M))
     if readme is not None:

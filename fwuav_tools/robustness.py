@@ -16,7 +16,6 @@ flies the three intensities of the README's table; --markdown writes that table 
 
 from __future__ import annotations
 
-import argparse
 import json
 import pathlib
 import statistics
@@ -26,6 +25,7 @@ from companion.controllers.gains import load_gains
 from companion.trajectories import load_trajectory
 from fwuav_tools.published import check_turbulence, read_readme, report_check, turbulence_table
 from fwuav_tools.reproduce import DEFAULT_CONTROLLERS, check_duration, fly, parse_controllers
+from mavlink_bridge.cli_common import ToolParser, json_output
 from mavlink_bridge.errors import FwUavError
 from sim_vehicle.wind import DRYDEN_SIGMAS
 
@@ -52,7 +52,7 @@ def study(controllers: list[str], intensity: str, seeds: int, duration_s: float,
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="fwuav_tools.robustness", description=__doc__.splitlines()[0])
+    p = ToolParser(prog="fwuav_tools.robustness", description=__doc__.splitlines()[0])
     p.add_argument("--intensity", choices=[*sorted(DRYDEN_SIGMAS), "all"], default="moderate",
                    help="one intensity, or all three (the README's table)")
     p.add_argument("--seeds", type=int, default=5)
@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=160.0, metavar="S")
     p.add_argument("--gains", metavar="FILE",
                    help="gains TOML on top of companion/config/gains.toml")
-    p.add_argument("--json", metavar="FILE")
+    p.add_argument("--json", metavar="FILE", help="write the results as JSON (- for stdout)")
     p.add_argument("--markdown", metavar="FILE", help="write the README's turbulence table")
     p.add_argument("--check-readme", metavar="README.md",
                    help="exit 1 unless the flown figures are that file's turbulence table")
@@ -85,7 +85,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         doc = ({"intensities": results} if args.intensity == "all" else
                {"intensity": args.intensity, "controllers": results[args.intensity]})
-        pathlib.Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
+        with json_output(args.json) as out:
+            out.write(json.dumps(doc, indent=2) + "\n")
     if args.markdown:
         pathlib.Path(args.markdown).write_text(turbulence_table(results))
     if readme is not None:

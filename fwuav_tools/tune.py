@@ -26,7 +26,6 @@ companion/config/gains.toml.
 
 from __future__ import annotations
 
-import argparse
 import copy
 import math
 import pathlib
@@ -47,6 +46,7 @@ from companion.controllers.gains import (
 from companion.flight_loop import FlightLoop, fly_in_process
 from companion.trajectories import load_trajectory
 from fwuav_tools.reproduce import fly
+from mavlink_bridge.cli_common import ToolParser
 from mavlink_bridge.errors import ConfigError
 from mavlink_bridge.vocabulary import VehicleState
 from sim_vehicle.vehicle import TABLE_II, SimVehicle
@@ -241,7 +241,7 @@ def write_table(path: pathlib.Path, outcomes: list[Outcome], wind: str, command:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="fwuav_tools.tune", description=__doc__.splitlines()[0])
+    p = ToolParser(prog="fwuav_tools.tune", description=__doc__.splitlines()[0])
     p.add_argument("--controllers", default=",".join(SPACES))
     p.add_argument("--budget", type=int, default=60, help="flights per controller")
     p.add_argument("--jobs", type=int, default=2, help="controllers searched in parallel")

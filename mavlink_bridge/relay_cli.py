@@ -1,6 +1,6 @@
 """fw-relay: republish a MAVLink link's telemetry on Zenoh, with no companion on it.
 
-    fw-relay --connect URL [--sysid N] [--duration S] [zenoh flags]
+    fw-relay --connect URL [--vehicle N] [--wall-time S] [--sysid N] [zenoh flags]
 
 Every message heard from the vehicle goes to mavlink/<sysid>/<compid>/<NAME>, the
 decoded state to fwuav/<sysid>/state; fwuav/<sysid>/status answers mode, armed and link
@@ -18,6 +18,7 @@ import time
 from collections.abc import Sequence
 
 from mavlink_bridge import ids, keys
+from mavlink_bridge.cli_common import ToolParser
 from mavlink_bridge.errors import FwUavError
 from mavlink_bridge.link import Link
 from mavlink_bridge.relay import Relay
@@ -26,13 +27,16 @@ from mavlink_bridge.zenoh_config import add_zenoh_arguments, settings_from_args
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="fw-relay", description=__doc__.splitlines()[0])
+    p = ToolParser(prog="fw-relay", description=__doc__.splitlines()[0])
     p.add_argument("--connect", default="udpin:0.0.0.0:14550", metavar="URL",
                    help="MAVLink connection string (default udpin:0.0.0.0:14550, the GCS port)")
-    p.add_argument("--sysid", type=int, default=None,
-                   help="vehicle system id (default: the first autopilot heard); given, "
-                        "Zenoh is joined before the vehicle is heard")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
+    p.add_argument("--vehicle", type=int, default=None, metavar="N",
+                   help="the vehicle's system id (default: the first autopilot heard); "
+                        "given, Zenoh is joined before the vehicle is heard")
+    p.add_argument("--sysid", type=int, default=ids.GCS_SYSTEM_ID, metavar="N",
+                   help=f"our own MAVLink system id (default {ids.GCS_SYSTEM_ID}, a ground "
+                        "station's)")
+    p.add_argument("--wall-time", type=float, default=None, metavar="S",
                    help="stop after S seconds of wall time")
     p.add_argument("--timeout", type=float, default=10.0, metavar="S",
                    help="give up if no autopilot heartbeat arrives within S seconds")
@@ -95,7 +99,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         settings = settings_from_args(args)
         # a listener on the vehicle's link, identified as a ground-station-side computer
-        link = Link.open(args.connect, source_system=255,
+        if not 1 <= args.sysid <= 255 or (args.vehicle is not None
+                                          and not 1 <= args.vehicle <= 255):
+            raise FwUavError("--sysid and --vehicle are MAVLink system ids (1..255)")
+        link = Link.open(args.connect, source_system=args.sysid,
                          source_component=ids.MAV_COMP_ID_ONBOARD_COMPUTER)
     except FwUavError as exc:
         print(f"fw-relay: error: {exc}", file=sys.stderr)
@@ -103,11 +110,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     with link:
         relay = None
         try:
-            # with --sysid the fabric is joined first: monitors can connect (and their
+            # with --vehicle the fabric is joined first: monitors can connect (and their
             # subscriptions settle) before the vehicle's first sample arrives
-            if args.sysid is not None:
-                relay = Relay(settings, args.sysid, keys.ROLE_RELAY)
-            sysid = _wait_for_vehicle(link, args.sysid, args.timeout)
+            if args.vehicle is not None:
+                relay = Relay(settings, args.vehicle, keys.ROLE_RELAY)
+            sysid = _wait_for_vehicle(link, args.vehicle, args.timeout)
             if relay is None:
                 relay = Relay(settings, sysid, keys.ROLE_RELAY)
         except TimeoutError as exc:
@@ -121,7 +128,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"fw-relay: vehicle {sysid} on {args.connect} -> zenoh "
               f"{settings.describe()}", flush=True)
         with relay:
-            n = run(link, relay, sysid, stop, args.duration)
+            n = run(link, relay, sysid, stop, args.wall_time)
         print(f"fw-relay: {n} messages republished, relay {relay.counters()}", flush=True)
     return 0
 

@@ -14,6 +14,7 @@ import sys
 import threading
 from collections.abc import Sequence
 
+from mavlink_bridge.cli_common import ToolParser
 from mavlink_bridge.errors import FwUavError
 from mavlink_bridge.zenoh_config import (
     DEFAULT_ENDPOINT,
@@ -24,7 +25,7 @@ from mavlink_bridge.zenoh_config import (
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ToolParser(
         prog="fw-router", description="Run a Zenoh router until SIGINT/SIGTERM."
     )
     parser.add_argument(

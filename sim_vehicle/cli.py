@@ -15,12 +15,15 @@ circle in-process and prints its tracking error.
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
 import math
 import signal
 import sys
 import threading
 import time
 
+from mavlink_bridge.cli_common import ToolParser, json_output
 from mavlink_bridge.errors import ConfigError, FwUavError
 from mavlink_bridge.telemetry import GeoOrigin
 from sim_vehicle.firmware import FirmwareBase
@@ -38,14 +41,8 @@ START_HELP = (
 )
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2, as for every bad input
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(2)
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="fw-sim", description=__doc__.splitlines()[0])
+    p = ToolParser(prog="fw-sim", description=__doc__.splitlines()[0])
     p.add_argument("--offline", action="store_true",
                    help="fly the paper's circle in-process (no MAVLink) and print the error")
     p.add_argument("--duration", type=float, default=None, metavar="S",
@@ -91,6 +88,8 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a firmware parameter at start, e.g. COM_OF_LOSS_T=2 (repeatable)")
     m.add_argument("--tlog", metavar="FILE", help="record both directions to a .tlog")
+    m.add_argument("--json", metavar="FILE",
+                   help="write the run's summary as JSON when it stops (- for stdout)")
     return p
 
 
@@ -193,6 +192,9 @@ def _serve(args: argparse.Namespace, params: AirframeParams, wind: WindModel,
     finally:
         endpoint.close()
     print(f"fw-sim: stopped: {summary.line()}", flush=True)
+    if args.json is not None:
+        with json_output(args.json) as out:
+            out.write(json.dumps(dataclasses.asdict(summary), indent=2) + "\n")
     return 0
 
 

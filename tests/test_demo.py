@@ -28,7 +28,7 @@ def test_demo_with_three_vehicles(tmp_path) -> None:
         deadline = time.monotonic() + 30.0
         while time.monotonic() < deadline and len(listed) < 3:
             time.sleep(1.0)
-            r = subprocess.run([*cli("fw-monitor"), "--once", "--json", "--zenoh-connect",
+            r = subprocess.run([*cli("fw-monitor"), "--once", "--json", "-", "--zenoh-connect",
                                 f"tcp/127.0.0.1:{port}", "--zenoh-mode", "client"],
                                capture_output=True, text=True, timeout=20, check=False)
             for line in r.stdout.splitlines():

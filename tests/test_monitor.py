@@ -177,8 +177,8 @@ def test_late_monitor_sees_vehicle_within_1s_in_every_output_form(tmp_path):
     with Relay(ZenohSettings(listen=(ep,)), 2) as relay, SteadyPublisher(relay, 50.0):
         relay.set_status(mode="OFFBOARD", armed=True)
         time.sleep(0.5)
-        args = ["--zenoh-connect", ep, "--duration", "2"]
-        with running(*MONITOR, "--json", *args) as js, running(
+        args = ["--zenoh-connect", ep, "--wall-time", "2"]
+        with running(*MONITOR, "--json", "-", *args) as js, running(
             *MONITOR, "--record", str(record), *args
         ) as plain:
             tty_out = _pty_run([*MONITOR, *args], 15.0)
@@ -218,7 +218,7 @@ def test_killing_the_publisher_raises_liveliness_alert_within_2s(through):
                  "--sysid", "1", *extra) as pub:
         _, ready = pub.wait_for(lambda line: line.startswith("ready"), 10.0)
         child = int(ready.split(" child ")[1])
-        with running(*MONITOR, "--json", "--zenoh-connect", ep) as mon:
+        with running(*MONITOR, "--json", "-", "--zenoh-connect", ep) as mon:
             mon.wait_for(lambda line: json.loads(line)["received_samples"] > 0, 10.0)
             pub.popen.send_signal(signal.SIGKILL)
             killed = time.monotonic()
@@ -250,7 +250,7 @@ def test_once_lists_three_relays():
             relays[-1].set_status(mode=["OFFBOARD", "POSCTL", "AUTO_LOITER"][sysid - 1],
                                   armed=sysid != 2, controller="mfpc_l1")
         connect = [arg for ep in eps for arg in ("--zenoh-connect", ep)]
-        with running(*MONITOR, "--once", "--json", *connect) as js, running(
+        with running(*MONITOR, "--once", "--json", "-", *connect) as js, running(
             *MONITOR, "--once", *connect
         ) as plain:
             assert js.finish(10.0) == 0 and plain.finish(10.0) == 0
@@ -293,7 +293,7 @@ def test_acl_refuses_monitor_puts_but_lets_it_subscribe():
         try:
             time.sleep(0.5)
             with SteadyPublisher(relay, 50.0), running(
-                *MONITOR, "--json", "--duration", "1.5", "--zenoh-config", monitor_cfg,
+                *MONITOR, "--json", "-", "--wall-time", "1.5", "--zenoh-config", monitor_cfg,
                 "--zenoh-connect", ep,
             ) as mon:
                 for i in range(20):
@@ -323,7 +323,8 @@ def test_acl_refuses_monitor_puts_but_lets_it_subscribe():
         ([*MONITOR, "--zenoh-listen", "tcp/127.0.0.1:99999"], "--zenoh-listen"),
         ([*MONITOR, "--zenoh-config", "BROKEN"], "BROKEN"),
         ([*MONITOR, "--zenoh-config", "/nonexistent/z.json5"], "no such file"),
-        ([*MONITOR, "--sysid", "300"], "--sysid"),
+        ([*MONITOR, "--vehicle", "300"], "--vehicle"),
+        ([*MONITOR, "--duration", "3"], "unrecognized arguments: --duration"),
         ([*cli("fw-router"), "--listen", "tcp/127.0.0.1"], "--listen"),
         ([*cli("fw-router"), "--config", "BROKEN"], "BROKEN"),
     ],

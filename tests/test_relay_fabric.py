@@ -24,7 +24,7 @@ WATCH_S = 3.0
 def _watch(relay: Relay, *monitor_args: str) -> dict:
     """Run fw-monitor --json for WATCH_S while the relay publishes at 50 Hz; its last line."""
     with SteadyPublisher(relay, 50.0) as pub, running(
-        *cli("fw-monitor"), "--json", "--duration", str(WATCH_S), *monitor_args
+        *cli("fw-monitor"), "--json", "-", "--wall-time", str(WATCH_S), *monitor_args
     ) as mon:
         rc = mon.finish(WATCH_S + 10.0)
         sent = pub.sent
@@ -80,8 +80,9 @@ def _fly_sim_through_relay(relay_zenoh: list[str], monitor_zenoh: list[str]) -> 
     last record of the vehicle."""
     udp = free_port()
     relay_argv = [*cli("fw-relay"), "--connect", f"udpin:127.0.0.1:{udp}", "--timeout", "20",
-                  "--sysid", "1", *relay_zenoh]
-    monitor_argv = [*cli("fw-monitor"), "--json", "--duration", f"{VEHICLE_S / SPEEDUP + 6:g}",
+                  "--vehicle", "1", *relay_zenoh]
+    monitor_argv = [*cli("fw-monitor"), "--json", "-", "--wall-time",
+                    f"{VEHICLE_S / SPEEDUP + 6:g}",
                     *monitor_zenoh]
     sim_argv = [*cli("fw-sim"), "--out", f"udpout:127.0.0.1:{udp}", "--tcp",
                 f"127.0.0.1:{free_port()}", "--speedup", f"{SPEEDUP:g}", "--duration",

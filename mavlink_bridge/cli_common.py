@@ -1,0 +1,66 @@
+"""The conventions every fw-* command shares (README, "Command-line conventions").
+
+- `--version`; `-v` / `-q` for the log on stderr (mavlink_bridge.logs);
+- a bad option, connection string or config file: one line on stderr and exit 2;
+- `--json FILE` writes JSON to FILE, `--json -` to stdout;
+- `--duration S` is always vehicle time; `--wall-time S` where wall-clock time is meant;
+- `--sysid N` is always the tool's own MAVLink system id; `--vehicle N` picks a vehicle;
+- exit statuses: 0 ok, 2 usage or config, 3 no vehicle, and per tool the codes its
+  --help lists (fw-companion: 4 refused, 5 control taken away, 6 diverged, 7 hand-back
+  refused).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+from collections.abc import Iterator
+from importlib import metadata
+from typing import TextIO
+
+from mavlink_bridge.logs import add_logging_arguments
+
+EXIT_OK = 0
+EXIT_USAGE = 2
+EXIT_NO_VEHICLE = 3
+
+
+def version() -> str:
+    """The installed project's version (the source tree's when not installed)."""
+    try:
+        return metadata.version("fwuav")
+    except metadata.PackageNotFoundError:
+        return "0+unknown"
+
+
+class ToolParser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line and exit 2, with --version."""
+
+    def __init__(self, *args: object, log_options: bool = False, **kwargs: object) -> None:
+        kwargs.setdefault("formatter_class", argparse.RawDescriptionHelpFormatter)
+        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+        self.add_argument("--version", action="version", version=f"%(prog)s {version()}")
+        if log_options:
+            add_logging_arguments(self)
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(EXIT_USAGE)
+
+
+def add_json_argument(parser: argparse.ArgumentParser, what: str) -> None:
+    """--json FILE (or - for stdout)."""
+    parser.add_argument("--json", metavar="FILE", help=f"write {what} as JSON to FILE "
+                        "(- for stdout)")
+
+
+@contextlib.contextmanager
+def json_output(path: str) -> Iterator[TextIO]:
+    """The stream a --json value names: stdout for '-', else the file (written whole)."""
+    if path == "-":
+        yield sys.stdout
+        sys.stdout.flush()
+        return
+    with open(path, "w", encoding="utf-8") as stream:
+        yield stream
