@@ -23,26 +23,19 @@ import math
 import time
 from dataclasses import dataclass
 
-from mavlink_bridge import autopilots, ids, px4
+from mavlink_bridge import autopilots, geo, ids, px4
 from mavlink_bridge.commands import CommandResult, send_command
 from mavlink_bridge.errors import ConfigError
+from mavlink_bridge.geo import FLAT_EARTH_RADIUS_M, GeoOrigin
 from mavlink_bridge.link import DEFAULT_TARGET, Link, Target
 from mavlink_bridge.messages import Message
 from mavlink_bridge.vocabulary import NAN, VehicleState
 
-EARTH_RADIUS_M = 6378137.0
+EARTH_RADIUS_M = FLAT_EARTH_RADIUS_M
+"""The emulator's flat earth (mavlink_bridge.geo, projection "flat")."""
 AIRSPEED_MAX_AGE_S = 1.0
 """VFR_HUD carries no timestamp: its age is measured in position ticks' vehicle time."""
 _UINT16_MAX = 65535
-
-
-@dataclass(frozen=True, slots=True)
-class GeoOrigin:
-    """Where local NED (0, 0, 0) is on the earth (home); altitude above mean sea level."""
-
-    lat_deg: float = 47.397742
-    lon_deg: float = 8.545594
-    alt_msl_m: float = 488.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,11 +75,28 @@ def time_boot_ms(time_s: float) -> int:
 
 
 def ned_to_geodetic(north_m: float, east_m: float, down_m: float, origin: GeoOrigin) -> tuple:
-    """(lat_deg, lon_deg, alt_msl_m) of a local NED point (flat earth, fine within ~10 km)."""
-    lat = origin.lat_deg + math.degrees(north_m / EARTH_RADIUS_M)
-    coslat = math.cos(math.radians(origin.lat_deg))
-    lon = origin.lon_deg + math.degrees(east_m / (EARTH_RADIUS_M * coslat))
-    return lat, lon, origin.alt_msl_m - down_m
+    """(lat_deg, lon_deg, alt_msl_m) of a local NED point in the emulator's world: the
+    "flat" projection of mavlink_bridge.geo (equirectangular, fine within ~10 km).
+
+    The emulator's GLOBAL_POSITION_INT, GPS_RAW_INT and HOME_POSITION use it; the
+    controllers fly LOCAL_POSITION_NED, so no tracking figure depends on it.
+    """
+    return geo.ned_to_geodetic(north_m, east_m, down_m, origin, "flat")
+
+
+def origin_from_message(msg: Message) -> GeoOrigin:
+    """The local frame's origin from a HOME_POSITION or GPS_GLOBAL_ORIGIN message
+    (lat/lon degE7, altitude mm AMSL): what a geographic trajectory is localized about.
+
+    ConfigError for another message, or for a position off the earth.
+    """
+    kind = msg.get_type()
+    if kind not in ("HOME_POSITION", "GPS_GLOBAL_ORIGIN"):
+        raise ConfigError(f"origin: expected HOME_POSITION or GPS_GLOBAL_ORIGIN, got {kind}")
+    lat, lon, alt = msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0
+    if not (abs(lat) <= 90.0 and abs(lon) <= 180.0):
+        raise ConfigError(f"origin: {kind} at lat {lat}, lon {lon} is off the earth")
+    return GeoOrigin(lat, lon, alt)
 
 
 def _heading_cdeg(yaw_rad: float) -> int:
