@@ -28,9 +28,12 @@ import math
 import pathlib
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from mavlink_bridge.errors import ConfigError
+
+if TYPE_CHECKING:
+    from companion.missions import GeoTrajectory
 
 try:
     import tomllib
@@ -193,7 +196,13 @@ class SegmentPath:
     """Segments travelled at `speed_mps`; implements the `Trajectory` protocol.
 
     `start_time_s` is the time at which the reference is at the path's start.
+    A local path: `anchored` moves it to the vehicle. A geographic mission, once
+    localized (companion/missions.py), is a geo_path.PlacedPath (`placed`), which stays.
     """
+
+    needs_origin = False
+    """True only for a GeoTrajectory, which needs the autopilot's origin to be flown."""
+    placed = False
 
     def __init__(self, segments: Sequence[Segment], speed_mps: float, altitude_m: float,
                  *, loop: bool = False, climb_rate_mps: float = 0.0,
@@ -467,8 +476,11 @@ _KEYS = {
 _BUILDERS = {"circle": circle, "s-curve": s_curve, "waypoints": waypoints}
 
 
-def load_trajectory(name_or_path: str | pathlib.Path) -> SegmentPath:
-    """A built-in trajectory by name ('circle', 's-curve') or one from a TOML file.
+def load_trajectory(name_or_path: str | pathlib.Path) -> SegmentPath | GeoTrajectory:
+    """A built-in trajectory by name ('circle', 's-curve'), one from a TOML file, or a
+    mission in latitude / longitude (companion/missions.py): a TOML with [[waypoint]]
+    tables, a QGroundControl .plan, a `QGC WPL 110` file (by content, any extension).
+    A mission loads to a GeoTrajectory (`needs_origin`): see resolve_trajectory.
 
     Raises ConfigError with one line naming the file and the problem.
     """
@@ -477,21 +489,40 @@ def load_trajectory(name_or_path: str | pathlib.Path) -> SegmentPath:
         return BUILTINS[text]()
     path = pathlib.Path(text)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        body = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError(f"trajectory {text!r}: no such built-in or file "
                           f"(built-ins: {', '.join(BUILTINS)})") from None
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+    except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"trajectory {path}: cannot read: {exc}") from None
     try:
-        return trajectory_from_dict(data)
+        return _parse(path, body)
     except ConfigError as exc:
         raise ConfigError(f"trajectory {path}: {exc}") from None
 
 
-def trajectory_from_dict(data: dict[str, Any]) -> SegmentPath:
-    """Build from a parsed TOML table: `kind` plus the keys of that kind's builder."""
+def _parse(path: pathlib.Path, body: str) -> SegmentPath | GeoTrajectory:
+    from companion import missions
+
+    if body.lstrip().startswith(missions.WPL_HEADER):
+        return missions.load_wpl(path, body)
+    if path.suffix == ".plan" or body.lstrip().startswith("{"):
+        return missions.load_plan(path, body)
+    try:
+        data = tomllib.loads(body)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"cannot read: {exc}") from None
+    return trajectory_from_dict(data)
+
+
+def trajectory_from_dict(data: dict[str, Any]) -> SegmentPath | GeoTrajectory:
+    """Build from a parsed TOML table: `kind` plus the keys of that kind's builder
+    (`kind = "waypoints"` with [[waypoint]] tables: a mission, companion/missions.py)."""
     kind = data.get("kind")
+    if kind == "waypoints" and "waypoint" in data:
+        from companion.missions import geo_from_dict
+
+        return geo_from_dict(data)
     if kind not in _BUILDERS:
         raise ConfigError(f"kind: unknown {kind!r} (expected one of {', '.join(_BUILDERS)})")
     kwargs = {k: v for k, v in data.items() if k != "kind"}

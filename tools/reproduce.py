@@ -1,7 +1,8 @@
 """fw-reproduce: the paper's three experiments, every controller, one command.
 
     fw-reproduce [--scenario circle|s-curve|crosswind|all]
-                 [--controllers pid,mfac,mfpc-pd,mfpc-l1,mpc] [--trajectory FILE.toml]
+                 [--controllers pid,mfac,mfpc-pd,mfpc-l1,mpc] [--trajectory FILE]
+                 [--home LAT,LON,ALT] [--projection wgs84|px4|ardupilot|flat]
                  [--wind SPEC] [--duration S] [--gains FILE] [--json FILE] [--plot DIR]
                  [--markdown FILE] [--check-readme README.md]
 
@@ -9,7 +10,11 @@ Each run flies one controller in-process against the emulator (0.01 s step, 160 
 Table II start) through the same flight loop the MAVLink companion uses. Scenarios:
 circle (eq 26, no wind), s-curve (two opposite 450 m arcs, no wind), crosswind (the
 circle in eq 27's wind). A run with --trajectory is named by the file's stem; its path
-is anchored at the vehicle's start, as the companion anchors it over MAVLink.
+is anchored at the vehicle's start, as the companion anchors it over MAVLink. A mission
+in latitude / longitude (a TOML with [[waypoint]] tables, a QGroundControl .plan, a
+`QGC WPL 110` file: docs/missions.md) is localized about --home (default the emulator's,
+PX4 SITL's 47.397742, 8.545594, 488 m) with --projection, and stays in place: the
+vehicle flies from its start onto the first waypoint on an approach leg.
 --markdown writes the tables in the README's form; --check-readme compares the flown
 figures with that README's tables and exits 1 listing each one that differs
 (tools/published.py).
@@ -28,8 +33,12 @@ from dataclasses import dataclass
 from companion.controllers.base import controller_names, make_controller
 from companion.controllers.gains import Gains, load_gains
 from companion.flight_loop import FlightLoop, FlightResult, TrackingSample, fly_in_process
+from companion.missions import resolve_trajectory
 from companion.trajectories import SegmentPath, Trajectory, load_trajectory
 from mavlink_bridge.errors import FwUavError
+from mavlink_bridge.geo import PROJECTIONS, GeoOrigin
+from sim_vehicle.cli import parse_home
+from sim_vehicle.endpoint import PX4_SITL_HOME
 from sim_vehicle.sensors import SensorSpec, parse_gps_noise
 from sim_vehicle.vehicle import TABLE_II, SimVehicle
 from sim_vehicle.wind import parse_wind
@@ -76,7 +85,8 @@ def fly(controller: str, trajectory: Trajectory, wind: str, duration_s: float,
     The path is anchored as the companion anchors it over MAVLink: its start moved to
     the vehicle and turned to the vehicle's course (north). The paper's paths already
     start there; a looping waypoint file does not (its first point is a corner, cut by
-    an arc, so the path starts where the first leg leaves that arc).
+    an arc, so the path starts where the first leg leaves that arc). A localized mission
+    (geo_path.PlacedPath) stays where it is: anchoring adds its approach leg.
     """
     if isinstance(trajectory, SegmentPath):
         trajectory = trajectory.anchored(TABLE_II.north_m, TABLE_II.east_m,
@@ -138,7 +148,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fw-reproduce", description=__doc__.splitlines()[0])
     p.add_argument("--scenario", choices=[*SCENARIOS, "all"], default="all")
     p.add_argument("--controllers", default=",".join(DEFAULT_CONTROLLERS))
-    p.add_argument("--trajectory", metavar="FILE.toml", help="fly this trajectory instead")
+    p.add_argument("--trajectory", metavar="FILE",
+                   help="fly this trajectory instead (TOML, .plan or QGC WPL file)")
+    p.add_argument("--home", metavar="LAT,LON,ALT", default=None,
+                   help="the origin a mission is localized about (default: the emulator's, "
+                        "47.397742,8.545594,488)")
+    p.add_argument("--projection", choices=sorted(PROJECTIONS), default="wgs84",
+                   help="lat/lon -> metres of a mission (mavlink_bridge/geo.py; "
+                        "default wgs84)")
     p.add_argument("--wind", metavar="SPEC", help="override the scenario's wind")
     p.add_argument("--duration", type=float, default=160.0, metavar="S")
     p.add_argument("--gains", metavar="FILE", help="gains TOML on top of config/gains.toml")
@@ -159,6 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         check_duration(args.duration)
+        home = PX4_SITL_HOME if args.home is None else parse_home(args.home)
         controllers = parse_controllers(args.controllers)
         scenarios = _scenarios(args)
         sensors = None if args.gps_noise is None else parse_gps_noise(args.gps_noise)
@@ -179,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
             if sys.stderr.isatty():
                 sys.stderr.write(f"\rfw-reproduce: {scenario.name} / {name} ...   ")
                 sys.stderr.flush()
-            run = fly(name, load_trajectory(scenario.trajectory), scenario.wind,
+            run = fly(name, _path(scenario, home, args.projection), scenario.wind,
                       args.duration, load_gains(args.gains, controller=name),
                       keep_samples=bool(args.plot), seed=args.seed, sensors=sensors)
             run.scenario = scenario.name
@@ -192,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
             from tools import plots
 
             plots.plot_scenario(pathlib.Path(args.plot), scenario.name, runs,
-                                load_trajectory(scenario.trajectory))
+                                _path(scenario, home, args.projection))
     if args.json:
         pathlib.Path(args.json).write_text(json.dumps({"scenarios": results}, indent=2) + "\n")
     if args.markdown:
@@ -201,6 +219,11 @@ def main(argv: list[str] | None = None) -> int:
         return report_check("fw-reproduce", args.check_readme,
                             check_published(readme, results, PAPER_RMSE_M))
     return 0
+
+
+def _path(scenario: Scenario, home: GeoOrigin, projection: str) -> SegmentPath:
+    """The scenario's path in metres: a mission localized about `home`."""
+    return resolve_trajectory(load_trajectory(scenario.trajectory), home, projection)
 
 
 def _row(result: FlightResult) -> dict[str, object]:
