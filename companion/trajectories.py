@@ -504,7 +504,7 @@ def load_trajectory(name_or_path: str | pathlib.Path) -> SegmentPath | GeoTrajec
 def _parse(path: pathlib.Path, body: str) -> SegmentPath | GeoTrajectory:
     from companion import missions
 
-    if body.lstrip().startswith(missions.WPL_HEADER):
+    if body.lstrip().startswith("QGC WPL"):
         return missions.load_wpl(path, body)
     if path.suffix == ".plan" or body.lstrip().startswith("{"):
         return missions.load_plan(path, body)
