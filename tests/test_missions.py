@@ -280,3 +280,9 @@ def test_build_refuses_a_u_turn() -> None:
     nodes = [Node("a", 0, 0, 100), Node("b", 1000, 0, 100), Node("c", 0, 0, 100)]
     with pytest.raises(ConfigError, match="b: the path reverses"):
         build(nodes, 100.0, False)
+
+
+def test_the_example_mission_loads() -> None:
+    traj = load_trajectory("config/trajectories/mission_loiter.toml")
+    assert traj.needs_origin and len(traj.points) == 4
+    assert traj.points[2].loiter_radius_m == 150.0 and traj.points[2].loiter_turns == 1.0
