@@ -59,6 +59,7 @@ from companion.attitude_loop import AttitudeLoop
 from companion.controllers.base import Controller
 from companion.engage import ControlTaken, EngageLimits, EngageRefused, Takeover, pre_engage_problem
 from companion.flight_loop import DIVERGED_M, FlightLoop, FlightResult, TrackingSample, result_of
+from companion.missions import GeoTrajectory, resolve_trajectory
 from companion.session_support import Background, StatusLine, StatusTexts, Tally
 from companion.setpoint_writers import (
     WRITERS,
@@ -77,13 +78,18 @@ from mavlink_bridge.autopilots import (
     profile_for,
     profile_named,
 )
-from mavlink_bridge.commands import CommandResult, set_mode
+from mavlink_bridge.commands import CommandResult, send_command, set_mode
 from mavlink_bridge.errors import ConfigError, FwUavError
 from mavlink_bridge.link import Link, LinkCounters, Target
 from mavlink_bridge.logs import severity_level, severity_name
 from mavlink_bridge.messages import Message, message_to_dict
 from mavlink_bridge.setpoints import SetpointRejected
-from mavlink_bridge.telemetry import TelemetryDecoder, VehicleStatus, request_streams
+from mavlink_bridge.telemetry import (
+    TelemetryDecoder,
+    VehicleStatus,
+    origin_from_message,
+    request_streams,
+)
 from mavlink_bridge.vocabulary import Command, GuidanceCommand, VehicleState
 
 __all__ = ["SETPOINT_MODES", "CompanionSession", "ControlTaken", "EngageRefused",
@@ -110,6 +116,7 @@ MODE_COMMANDS = (ids.MAV_CMD_DO_SET_MODE, ids.MAV_CMD_NAV_RETURN_TO_LAUNCH)
 GUIDED_COMMANDS = (ids.MAV_CMD_GUIDED_CHANGE_SPEED, ids.MAV_CMD_GUIDED_CHANGE_ALTITUDE,
                    ids.MAV_CMD_GUIDED_CHANGE_HEADING)
 NOT_SENT = "NOT_SENT"
+ORIGIN_MESSAGES = ("HOME_POSITION", "GPS_GLOBAL_ORIGIN")
 STATUS_MESSAGES = frozenset(("HEARTBEAT", "COMMAND_ACK", "STATUSTEXT"))
 """Taken before the samples of the batch they came in (the mode, who changed it, why)."""
 PROGRESS_EVERY_S = 10.0
@@ -251,8 +258,9 @@ SampleObserver = Callable[[VehicleState, Command, TrackingSample, float], None]
 class CompanionSession:
     """One flight of `controller` along `path` over `link` (see the module docstring)."""
 
-    def __init__(self, link: Link, controller: Controller, path: SegmentPath,
-                 config: SessionConfig, attitude_loop: AttitudeLoop | None = None,
+    def __init__(self, link: Link, controller: Controller,
+                 path: SegmentPath | GeoTrajectory, config: SessionConfig,
+                 attitude_loop: AttitudeLoop | None = None,
                  guided: GuidedSettings | None = None) -> None:
         self.link, self.controller, self.path, self.config = link, controller, path, config
         self._attitude_loop, self._guided = attitude_loop, guided or GuidedSettings()
@@ -278,6 +286,7 @@ class CompanionSession:
         self._link_logged: set[str] = set()
         self._link_base: LinkCounters | None = None
         self._would_refuse = ""
+        self._origin_msg: Message | None = None
         self._dry_time_s = math.nan
         self.dry_run_sent = 0
         self._out = sys.stdout
@@ -370,6 +379,9 @@ class CompanionSession:
                 self._statustext(msg)
             elif kind == "COMMAND_ACK":
                 self._ack(msg)
+            elif kind in ORIGIN_MESSAGES and self._from_vehicle(msg) and (
+                    self._origin_msg is None or kind == "HOME_POSITION"):
+                self._origin_msg = msg
         return state
 
     def _heartbeat(self) -> None:
@@ -426,6 +438,7 @@ class CompanionSession:
                 self._request_streams()
             else:
                 log.info("streams: not requested (flying on what the autopilot sends)")
+            self._localize_path()
             # a full collection now, not in flight (~10 ms); what exists now is never
             # scanned again, so the collections in flight stay short
             gc.collect()
@@ -499,6 +512,32 @@ class CompanionSession:
         self.stream_results = request_streams(self.link, rates, target=self.target)
         log.info("streams: %s", ", ".join(
             f"{n} {rates[n]:g} Hz {r.name}" for n, r in self.stream_results.items()))
+
+    def _localize_path(self) -> None:
+        """A mission in latitude / longitude is placed about the autopilot's origin
+        (HOME_POSITION, else GPS_GLOBAL_ORIGIN; asked for once), in the firmware's own
+        projection; EngageRefused if none comes within the timeout."""
+        if not getattr(self.path, "needs_origin", False):
+            return
+        assert self.profile is not None
+        deadline = time.monotonic() + self.config.timeout_s
+        asked = False
+        while self._origin_msg is None:
+            left = deadline - time.monotonic()
+            if left <= 0 or self._stop.is_set():
+                raise EngageRefused("refused: a mission in latitude / longitude needs the "
+                                    "vehicle's HOME_POSITION or GPS_GLOBAL_ORIGIN; none came "
+                                    f"within {self.config.timeout_s:g} s")
+            if not asked:
+                asked = True
+                send_command(self.link, self.target, ids.MAV_CMD_REQUEST_MESSAGE,
+                             (float(ids.MSG_ID_HOME_POSITION),), attempts=1, ack_timeout_s=0.5)
+            self._newest(min(left, _POLL_S))
+        origin = origin_from_message(self._origin_msg, self.profile.name)
+        self.path = resolve_trajectory(self.path, origin, self.profile.name)
+        log.info("mission placed about the vehicle's %s %.7f, %.7f, %.1f m AMSL (%s "
+                 "projection)", self._origin_msg.get_type(), origin.lat_deg, origin.lon_deg,
+                 origin.alt_msl_m, self.profile.name)
 
     def _check_vehicle(self) -> None:
         """The pre-engage checks on the newest telemetry (EngageRefused on a failure)."""

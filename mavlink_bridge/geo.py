@@ -45,6 +45,9 @@ class GeoOrigin:
     lat_deg: float = 47.397742
     lon_deg: float = 8.545594
     alt_msl_m: float = 488.0
+    projection: str = "flat"
+    """How the autopilot whose origin this is maps local NED to latitude / longitude
+    (PROJECTIONS: px4, ardupilot, wgs84, flat)."""
 
 
 def geodetic_to_ecef(lat_deg: float, lon_deg: float, h_m: float) -> tuple[float, float, float]:

@@ -75,16 +75,15 @@ def time_boot_ms(time_s: float) -> int:
 
 
 def ned_to_geodetic(north_m: float, east_m: float, down_m: float, origin: GeoOrigin) -> tuple:
-    """(lat_deg, lon_deg, alt_msl_m) of a local NED point in the emulator's world: the
-    "flat" projection of mavlink_bridge.geo (equirectangular, fine within ~10 km).
+    """(lat_deg, lon_deg, alt_msl_m) of a local NED point, in the origin's projection
+    (mavlink_bridge.geo: fw-sim gives its origin the projection of the firmware it plays,
+    so its GLOBAL_POSITION_INT, GPS_RAW_INT and HOME_POSITION map to local NED as that
+    firmware's do). The controllers fly LOCAL_POSITION_NED: no tracking figure depends
+    on it."""
+    return geo.ned_to_geodetic(north_m, east_m, down_m, origin, origin.projection)
 
-    The emulator's GLOBAL_POSITION_INT, GPS_RAW_INT and HOME_POSITION use it; the
-    controllers fly LOCAL_POSITION_NED, so no tracking figure depends on it.
-    """
-    return geo.ned_to_geodetic(north_m, east_m, down_m, origin, "flat")
 
-
-def origin_from_message(msg: Message) -> GeoOrigin:
+def origin_from_message(msg: Message, projection: str = "flat") -> GeoOrigin:
     """The local frame's origin from a HOME_POSITION or GPS_GLOBAL_ORIGIN message
     (lat/lon degE7, altitude mm AMSL): what a geographic trajectory is localized about.
 
@@ -96,7 +95,7 @@ def origin_from_message(msg: Message) -> GeoOrigin:
     lat, lon, alt = msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0
     if not (abs(lat) <= 90.0 and abs(lon) <= 180.0):
         raise ConfigError(f"origin: {kind} at lat {lat}, lon {lon} is off the earth")
-    return GeoOrigin(lat, lon, alt)
+    return GeoOrigin(lat, lon, alt, projection)
 
 
 def _heading_cdeg(yaw_rad: float) -> int:

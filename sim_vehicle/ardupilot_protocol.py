@@ -28,11 +28,10 @@ import math
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
-from mavlink_bridge import ardupilot, ids
+from mavlink_bridge import ardupilot, geo, ids
 from mavlink_bridge.errors import ConfigError
 from mavlink_bridge.messages import Message
 from mavlink_bridge.setpoints import quaternion_to_euler
-from mavlink_bridge.telemetry import EARTH_RADIUS_M
 from sim_vehicle.ardupilot_firmware import ArduPlaneFirmware
 from sim_vehicle.command_protocol import CommandHandler, CommandOutcome
 
@@ -135,9 +134,8 @@ class ArduPlaneFace:
             return CommandOutcome(ids.MAV_RESULT_FAILED)
         if fw.mode != "GUIDED" and not fw.set_mode("GUIDED")[0]:
             return CommandOutcome(ids.MAV_RESULT_FAILED)
-        north = math.radians(lat - origin.lat_deg) * EARTH_RADIUS_M
-        east = math.radians(lon - origin.lon_deg) * EARTH_RADIUS_M * math.cos(
-            math.radians(origin.lat_deg))
+        north, east, _ = geo.geodetic_to_ned(lat, lon, origin.alt_msl_m, origin,
+                                             origin.projection)
         fw.reposition(north, east, alt)
         return CommandOutcome(ids.MAV_RESULT_ACCEPTED)
 

@@ -166,7 +166,8 @@ def _serve(args: argparse.Namespace, params: AirframeParams, wind: WindModel,
     from sim_vehicle.endpoint import VehicleEndpoint, server_endpoints
 
     sysid = _check_mavlink_args(args)
-    origin = parse_home(args.home)
+    # the firmware's own map from local NED to latitude / longitude
+    origin = dataclasses.replace(parse_home(args.home), projection=args.autopilot)
     vehicle = SimVehicle(params, wind, dt=args.dt, seed=args.seed, sensors=sensors)
     firmware = make_firmware(args.autopilot, vehicle,
                              manual_control=args.manual_control == "present",

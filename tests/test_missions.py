@@ -236,7 +236,7 @@ def test_speed_before_the_first_waypoint_sets_the_path_speed(tmp_path) -> None:
 # ---------------------------------------------------------------- fw-reproduce
 
 def _reproduce(*args: str):
-    return run_module("tools.reproduce", *args, timeout_s=600.0)
+    return run_module("fwuav_tools.reproduce", *args, timeout_s=600.0)
 
 
 def test_each_format_flies_in_fw_reproduce(tmp_path) -> None:
