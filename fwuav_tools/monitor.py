@@ -251,7 +251,7 @@ def query_status(session: zenoh.Session, sysid: int | None, timeout_s: float) ->
 
 def build_parser() -> argparse.ArgumentParser:
     parser = ToolParser(
-        prog="fw-monitor", description="Watch vehicles' telemetry on Zenoh (headless)."
+        prog="fw-monitor", description="Watch vehicles' telemetry on Zenoh (headless).",
     )
     parser.add_argument("--vehicle", type=int, default=None, metavar="N",
                         help="only the vehicle of system id N (1..255)")

@@ -26,7 +26,7 @@ from mavlink_bridge.zenoh_config import (
 
 def build_parser() -> argparse.ArgumentParser:
     parser = ToolParser(
-        prog="fw-router", description="Run a Zenoh router until SIGINT/SIGTERM."
+        prog="fw-router", description="Run a Zenoh router until SIGINT/SIGTERM.",
     )
     parser.add_argument(
         "--listen",

@@ -25,6 +25,7 @@ import time
 
 from mavlink_bridge.cli_common import ToolParser, json_output
 from mavlink_bridge.errors import ConfigError, FwUavError
+from mavlink_bridge.logs import setup_logging
 from mavlink_bridge.telemetry import GeoOrigin
 from sim_vehicle.firmware import FirmwareBase
 from sim_vehicle.offline import fly_offline_circle
@@ -42,7 +43,7 @@ START_HELP = (
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = ToolParser(prog="fw-sim", description=__doc__.splitlines()[0])
+    p = ToolParser(prog="fw-sim", description=__doc__.splitlines()[0], log_options=True)
     p.add_argument("--offline", action="store_true",
                    help="fly the paper's circle in-process (no MAVLink) and print the error")
     p.add_argument("--duration", type=float, default=None, metavar="S",
@@ -217,6 +218,7 @@ def _offline(args: argparse.Namespace, params: AirframeParams, wind: WindModel) 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    setup_logging("fw-sim", args)
     try:
         params = load_params(args.params)
         wind = parse_wind(args.wind, dt_s=args.dt)

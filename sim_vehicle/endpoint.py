@@ -25,6 +25,7 @@ the firmware (ArduPlane's GCS failsafe watches SYSID_MYGCS's).
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -37,6 +38,7 @@ from mavlink_bridge.commands import command_ack
 from mavlink_bridge.errors import ConfigError
 from mavlink_bridge.identity import server_urls
 from mavlink_bridge.link import Link
+from mavlink_bridge.logs import severity_level, severity_name
 from mavlink_bridge.messages import Message
 from mavlink_bridge.setpoints import SetpointLimits, SetpointRejected
 from mavlink_bridge.telemetry import GeoOrigin
@@ -46,6 +48,7 @@ from sim_vehicle.firmware import FirmwareBase
 from sim_vehicle.param_protocol import ParamServer
 from sim_vehicle.streams import StreamScheduler
 
+log = logging.getLogger("fw-sim")
 MAX_LAG_S = 1.0
 """Wall seconds behind schedule after which the pacing restarts from now."""
 OVERRUN_MIN_S = 0.001
@@ -201,12 +204,16 @@ class VehicleEndpoint:
             self.link.send(msg)
 
     def _statustext(self, severity: int, text: str) -> None:
+        log.log(severity_level(severity), "says [%s]: %s", severity_name(severity), text)
         self._text_id += 1
         for msg in am.statustext_messages(severity, text, self._text_id):
             self.link.send(msg)
 
     def _sync_heartbeat(self) -> None:
         fw = self.firmware
+        if self._hb_key is not None:
+            log.info("t %.2f s: mode %s, %s", fw.state.time_s, fw.mode,
+                     "armed" if fw.armed else "disarmed")
         self._hb_key = (fw.mode, fw.armed, fw.terminated)
         spec = fw.heartbeat()
         self.link.set_heartbeat(spec)

@@ -20,7 +20,7 @@ from collections.abc import Callable
 import pytest
 
 from mavlink_bridge import autopilot_messages as am
-from mavlink_bridge import ids, px4, setpoints
+from mavlink_bridge import geo, ids, px4, setpoints
 from mavlink_bridge.link import Target
 from mavlink_bridge.vocabulary import AttitudeCommand, GuidanceCommand
 from sim_vehicle.endpoint import server_endpoints
@@ -181,8 +181,13 @@ def test_ground_station_sees_a_px4_flapping_wing_at_home(procs):
         assert len(gcs.msgs[kind]) >= 3, kind
     gpi = gcs.msgs["GLOBAL_POSITION_INT"][-1]
     lpn = {m.time_boot_ms: m for m in gcs.msgs["LOCAL_POSITION_NED"]}[gpi.time_boot_ms]
-    north_m = math.radians(gpi.lat / 1e7 - HOME[0]) * 6378137.0
+    # GLOBAL_POSITION_INT maps to local NED as PX4's does (its map projection)
+    north_m, east_m, _ = geo.geodetic_to_ned(gpi.lat / 1e7, gpi.lon / 1e7, HOME[2],
+                                             geo.GeoOrigin(*HOME), "px4")
     assert north_m == pytest.approx(lpn.x, abs=0.05)  # degE7 resolution is 1.1 cm
+    assert east_m == pytest.approx(lpn.y, abs=0.05)
+    flat_north_m = math.radians(gpi.lat / 1e7 - HOME[0]) * 6378137.0
+    assert abs(flat_north_m - lpn.x) > 0.05 or abs(lpn.x) < 40.0  # not the flat earth
     assert abs(gpi.lat / 1e7 - HOME[0]) < 0.01 and abs(gpi.lon / 1e7 - HOME[1]) < 0.01
     assert gpi.relative_alt / 1000.0 == pytest.approx(120.0, abs=3.0)
     assert gpi.alt / 1000.0 == pytest.approx(HOME[2] + 120.0, abs=3.0)
