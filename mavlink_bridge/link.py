@@ -54,7 +54,12 @@ from mavlink_bridge.identity import (
 from mavlink_bridge.messages import Message, message_source, message_to_dict
 from mavlink_bridge.peers import PeerInfo, PeerTable
 from mavlink_bridge.tlog import SENT_CHANNEL, TlogWriter
-from mavlink_bridge.transport import Transport, open_transport, parse_url
+from mavlink_bridge.transport import (
+    SERIAL_TX_BUFFER_BYTES,
+    Transport,
+    open_transport,
+    parse_url,
+)
 
 __all__ = [
     "COMPANION_HEARTBEAT",
@@ -96,6 +101,9 @@ class LinkCounters:
     """Frames that reached no peer on any endpoint (none connected yet, or an error)."""
     io_errors: int
     """Unexpected errors of the I/O thread (the last one is in Link.last_io_error)."""
+    tx_dropped: int = 0
+    """Frames a serial endpoint dropped because its transmit buffer was full: more was
+    sent than baud / 10 bytes/s carries (mavlink_bridge.uart)."""
 
 
 class Subscription:
@@ -193,12 +201,15 @@ class Link:
         heartbeat_timeout_s: float = 3.0,
         signing: SigningSpec | None = None,
         queue_size: int = 4096,
+        serial_tx_buffer_bytes: int = SERIAL_TX_BUFFER_BYTES,
     ) -> Link:
         """Open one connection string, or several as one link.
 
         ConfigError for bad syntax or settings (nothing is opened); LinkError naming
-        the string when a port is in use, a host refuses, or a device is missing.
-        heartbeat=None sends no HEARTBEAT.
+        the string when a port is in use, a host refuses, or a device is missing or
+        locked by another program. heartbeat=None sends no HEARTBEAT. Serial and pty
+        endpoints send at most baud / 10 bytes/s through a transmit buffer of
+        serial_tx_buffer_bytes; what does not fit is dropped (counters().tx_dropped).
         """
         urls = [url] if isinstance(url, str) else list(url)
         if not urls:
@@ -213,7 +224,8 @@ class Link:
         transports: list[Transport] = []
         try:
             for endpoint in endpoints:
-                transports.append(open_transport(endpoint))
+                transports.append(
+                    open_transport(endpoint, tx_buffer_bytes=serial_tx_buffer_bytes))
         except BaseException:
             for t in transports:
                 t.close()
@@ -408,6 +420,7 @@ class Link:
             dropped=n.get("dropped", 0),
             send_failures=n.get("send_failures", 0),
             io_errors=n.get("io_errors", 0),
+            tx_dropped=sum(t.tx_dropped for t in self._transports),
         )
 
     @property
@@ -433,6 +446,15 @@ class Link:
     def local_address(self, index: int = 0) -> tuple[str, int] | None:
         """(host, port) the index-th endpoint is bound to (to learn a port-0 bind)."""
         return self._transports[index].local_address
+
+    def capacity_Bps(self, index: int = 0) -> float | None:
+        """Bytes/s each direction of the index-th endpoint carries: baud / 10 for a
+        serial or pty endpoint (8N1), None for UDP and TCP (not rate-limited here)."""
+        return self._transports[index].capacity_Bps
+
+    def capacities_Bps(self) -> tuple[float | None, ...]:
+        """capacity_Bps of every endpoint, in the order opened."""
+        return tuple(t.capacity_Bps for t in self._transports)
 
     def connected(self, index: int = 0) -> bool:
         """False while the index-th endpoint (tcp client, serial) is down and retried."""

@@ -9,21 +9,23 @@ Accepted strings (pymavlink / MAVProxy spellings, plus MAVSDK's URL spellings):
     tcpin:HOST:PORT      listen; serve any number of clients at once (tcpin://)
     DEVICE,BAUD          serial port (also DEVICE:BAUD, serial:DEVICE:BAUD,
                          serial://DEVICE:BAUD; DEVICE alone means 115200 baud)
+    pty:BAUD             a new pseudo-terminal pair: we hold its master end, the other
+                         program opens the slave device (Link.urls shows its path) as
+                         it would open a UART; BAUD (default 115200) sets the pacing
 
 An empty HOST means 0.0.0.0 for the listening kinds. Port 0 for udpin/tcpin binds a
 free port (see `Transport.local_address`). Framing, CRC and signing stay pymavlink's:
 these classes move bytes only. They are written here rather than taken from
 pymavlink's mavutil because mavutil's tcpin serves one client and never accepts again
-after it leaves, its tcp client prints to stdout and spins on EOF, it parses
-DEVICE:BAUD as UDP, and its serial port needs pyserial; the serial port below needs
-only the standard library (POSIX termios).
+after it leaves, its tcp client prints to stdout and spins on EOF, and it parses
+DEVICE:BAUD as UDP. Serial ports (mavlink_bridge.uart) are opened with pyserial and
+paced at baud / 10 bytes/s as a real UART sends.
 """
 
 from __future__ import annotations
 
 import contextlib
 import errno
-import os
 import re
 import select
 import socket
@@ -32,12 +34,16 @@ from dataclasses import dataclass
 
 from mavlink_bridge.errors import ConfigError, LinkError
 
-SCHEMES = ("udpin", "udpout", "tcp", "tcpin", "serial")
+SCHEMES = ("udpin", "udpout", "tcp", "tcpin", "serial", "pty")
 _ALIASES = {"udp": "udpin", "tcpout": "tcp"}
-_USAGE = "expected udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT or DEVICE,BAUD"
+_USAGE = ("expected udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, "
+          "DEVICE,BAUD or pty:BAUD")
 DEFAULT_BAUD = 115200
 RECONNECT_INTERVAL_S = 1.0
 SEND_TIMEOUT_S = 0.5
+SERIAL_TX_BUFFER_BYTES = 512
+"""Default transmit buffer of a paced serial endpoint (mavlink_bridge.uart)."""
+MAX_BAUD = 20_000_000
 _MAX_UDP_CLIENTS = 64
 _READ_CHUNK = 65536
 _UDP_RCVBUF = 1 << 20
@@ -57,6 +63,8 @@ class Endpoint:
     def url(self) -> str:
         if self.scheme == "serial":
             return f"{self.device},{self.baud}"
+        if self.scheme == "pty":  # the device is the slave's path, once opened
+            return f"pty:{self.device},{self.baud}" if self.device else f"pty:{self.baud}"
         return f"{self.scheme}:{self.host}:{self.port}"
 
 
@@ -71,6 +79,11 @@ def parse_url(url: str) -> Endpoint:
     scheme, rest = _ALIASES.get(m.group(1), m.group(1)), m.group(2)
     if scheme == "serial":
         return _parse_serial(rest, url)
+    if scheme == "pty":
+        if rest and not (rest.isdigit() and 0 < int(rest) <= MAX_BAUD):
+            raise ConfigError(f"baud rate {rest!r} of connection string {url!r} is not a "
+                              f"number in 1..{MAX_BAUD}")
+        return Endpoint("pty", baud=int(rest) if rest else DEFAULT_BAUD)
     if scheme not in SCHEMES:
         raise ConfigError(f"unknown scheme {m.group(1)!r} in connection string {url!r}; {_USAGE}")
     host, sep, port_text = rest.rpartition(":")
@@ -100,17 +113,12 @@ def _parse_serial(spec: str, url: str) -> Endpoint:
         raise ConfigError(f"serial connection string {url!r} needs a device; {_USAGE}")
     baud = DEFAULT_BAUD
     if baud_text:
-        if not baud_text.isdigit() or int(baud_text) <= 0:
+        if not baud_text.isdigit() or not 0 < int(baud_text) <= MAX_BAUD:
             raise ConfigError(
-                f"baud rate {baud_text!r} of connection string {url!r} is not a number"
+                f"baud rate {baud_text!r} of connection string {url!r} is not a number "
+                f"in 1..{MAX_BAUD}"
             )
         baud = int(baud_text)
-    try:
-        import termios
-    except ImportError:  # pragma: no cover - non-POSIX
-        return Endpoint("serial", device=device, baud=baud)
-    if not hasattr(termios, f"B{baud}"):
-        raise ConfigError(f"baud rate {baud} of connection string {url!r} is not supported here")
     return Endpoint("serial", device=device, baud=baud)
 
 
@@ -156,6 +164,17 @@ class Transport:
     def connected(self) -> bool:
         """False while a tcp client or serial port is down and being reopened."""
         return True
+
+    @property
+    def capacity_Bps(self) -> float | None:
+        """Bytes per second each direction carries (a serial port: baud / 10); None if
+        not rate-limited (UDP, TCP)."""
+        return None
+
+    @property
+    def tx_dropped(self) -> int:
+        """Frames dropped because a paced endpoint's transmit buffer was full."""
+        return 0
 
 
 class UdpTransport(Transport):
@@ -400,103 +419,21 @@ class TcpServerTransport(Transport):
         return None
 
 
-class SerialTransport(Transport):
-    """A serial device in raw 8N1 mode at the given baud (POSIX termios, no pyserial)."""
+def open_transport(
+    endpoint: Endpoint, *, tx_buffer_bytes: int = SERIAL_TX_BUFFER_BYTES
+) -> Transport:
+    """Open the socket or device of a parsed connection string (LinkError on failure).
 
-    def __init__(self, endpoint: Endpoint) -> None:
-        super().__init__(endpoint)
-        self.fd: int | None = None
-        self.broken = False
-        self.next_attempt_s = 0.0
-        try:
-            self._open()
-        except OSError as exc:
-            raise LinkError(f"cannot open serial {endpoint.url}: {exc.strerror or exc}") from exc
-
-    def _open(self) -> None:
-        import termios
-        import tty
-
-        fd = os.open(self.endpoint.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
-        try:
-            tty.setraw(fd)
-            attrs = termios.tcgetattr(fd)
-            speed = getattr(termios, f"B{self.endpoint.baud}")
-            attrs[2] = (attrs[2] | termios.CLOCAL | termios.CREAD) & ~termios.CRTSCTS
-            attrs[4] = attrs[5] = speed
-            termios.tcsetattr(fd, termios.TCSANOW, attrs)
-        except (OSError, termios.error) as exc:
-            os.close(fd)
-            raise OSError(errno.ENOTTY, f"not a serial port ({exc})") from exc
-        self.fd, self.broken = fd, False
-
-    def _drop(self) -> None:
-        if self.fd is not None:
-            os.close(self.fd)
-        self.fd = None
-        self.next_attempt_s = time.monotonic() + RECONNECT_INTERVAL_S
-
-    def fds(self) -> list[int]:
-        return [self.fd] if self.fd is not None else []
-
-    def read(self, fd: int) -> list[tuple[object, bytes]]:
-        if self.fd is None:
-            return []
-        try:
-            data = os.read(self.fd, _READ_CHUNK)
-        except (BlockingIOError, InterruptedError):
-            return []
-        except OSError:
-            self._drop()
-            return []
-        if not data:
-            self._drop()
-            return []
-        return [(self.fd, data)]
-
-    def write(self, buf: bytes) -> int:
-        fd = self.fd
-        if fd is None or self.broken:
-            return 0
-        view, deadline = memoryview(buf), time.monotonic() + SEND_TIMEOUT_S
-        while view:
-            try:
-                view = view[os.write(fd, view) :]
-            except (BlockingIOError, InterruptedError):
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return 0
-                select.select([], [fd], [], left)
-            except OSError:
-                self.broken = True  # closed by the I/O thread in maintain()
-                return 0
-        return 1
-
-    def maintain(self, now_s: float) -> None:
-        if self.broken and self.fd is not None:
-            self._drop()
-        if self.fd is None and now_s >= self.next_attempt_s:
-            try:
-                self._open()
-            except OSError:
-                self.next_attempt_s = now_s + RECONNECT_INTERVAL_S
-
-    def close(self) -> None:
-        if self.fd is not None:
-            os.close(self.fd)
-            self.fd = None
-
-    @property
-    def connected(self) -> bool:
-        return self.fd is not None
-
-
-def open_transport(endpoint: Endpoint) -> Transport:
-    """Open the socket or device of a parsed connection string (LinkError on failure)."""
+    tx_buffer_bytes: the transmit buffer of a serial or pty endpoint (mavlink_bridge.uart).
+    """
     if endpoint.scheme in ("udpin", "udpout"):
         return UdpTransport(endpoint)
     if endpoint.scheme == "tcp":
         return TcpClientTransport(endpoint)
     if endpoint.scheme == "tcpin":
         return TcpServerTransport(endpoint)
-    return SerialTransport(endpoint)
+    from mavlink_bridge import uart
+
+    if endpoint.scheme == "pty":
+        return uart.PtyTransport(endpoint, tx_buffer_bytes)
+    return uart.SerialTransport(endpoint, tx_buffer_bytes)

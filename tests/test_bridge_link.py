@@ -232,7 +232,9 @@ def test_sequence_gaps_counted_per_peer(pool):
         "tcp:127.0.0.1:0",
         "bogus:127.0.0.1:14550",
         "/dev/ttyUSB0,fast",
-        "/dev/ttyUSB0,12345",
+        "/dev/ttyUSB0,0",
+        "/dev/ttyUSB0,99000000",
+        "pty:fast",
     ],
 )
 def test_bad_connection_string_is_config_error(url):
