@@ -41,6 +41,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 from mavlink_bridge import ids
+from mavlink_bridge.delay import MAX_DELAY_S, DelayLine
 from mavlink_bridge.errors import ConfigError, LinkError
 from mavlink_bridge.identity import (
     COMPANION_HEARTBEAT,
@@ -159,8 +160,11 @@ class Link:
         signing: SigningSpec | None,
         peers: PeerTable,
         queue_size: int,
+        send_delay_s: float = 0.0,
     ) -> None:
         self._transports = transports
+        self._delay = (DelayLine(send_delay_s, self._write_now, "mavlink-delay")
+                       if send_delay_s > 0 else None)
         self.source_system, self.source_component = ident
         self._tlog, self._heartbeat, self._signing = tlog, heartbeat, signing
         self._peers = peers
@@ -202,6 +206,7 @@ class Link:
         signing: SigningSpec | None = None,
         queue_size: int = 4096,
         serial_tx_buffer_bytes: int = SERIAL_TX_BUFFER_BYTES,
+        send_delay_s: float = 0.0,
     ) -> Link:
         """Open one connection string, or several as one link.
 
@@ -210,7 +215,11 @@ class Link:
         locked by another program. heartbeat=None sends no HEARTBEAT. Serial and pty
         endpoints send at most baud / 10 bytes/s through a transmit buffer of
         serial_tx_buffer_bytes; what does not fit is dropped (counters().tx_dropped).
+        send_delay_s > 0 holds every write (heartbeats too) that many wall seconds
+        before it goes out, as a slow link would (mavlink_bridge.delay).
         """
+        if not (math.isfinite(send_delay_s) and 0.0 <= send_delay_s <= MAX_DELAY_S):
+            raise ConfigError(f"send_delay_s {send_delay_s} must be in [0, {MAX_DELAY_S:g}]")
         urls = [url] if isinstance(url, str) else list(url)
         if not urls:
             raise ConfigError("no connection string given")
@@ -234,7 +243,8 @@ class Link:
             raise
         peers = PeerTable(heartbeat_timeout_s)
         ident = (source_system, source_component)
-        return cls(transports, ident, tlog, heartbeat, signing, peers, queue_size)
+        return cls(transports, ident, tlog, heartbeat, signing, peers, queue_size,
+                   send_delay_s)
 
     @classmethod
     def open_server(
@@ -320,6 +330,12 @@ class Link:
         self._write_out(frame, 1)
 
     def _write_out(self, data: bytes, frames: int) -> None:
+        if self._delay is not None:
+            self._delay.put(data, frames)
+        else:
+            self._write_now(data, frames)
+
+    def _write_now(self, data: bytes, frames: int) -> None:
         reached = 0 if self._stop.is_set() else sum(t.write(data) for t in self._transports)
         with self._count_lock:
             self._n["sent"] += frames
@@ -584,6 +600,8 @@ class Link:
         self._stop.set()
         self._wake()
         self._thread.join(timeout=2.0)
+        if self._delay is not None:
+            self._delay.close()
         with self._send_lock:
             for t in self._transports:
                 t.close()

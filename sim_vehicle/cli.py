@@ -23,6 +23,7 @@ import time
 
 from mavlink_bridge.errors import ConfigError, FwUavError
 from mavlink_bridge.telemetry import GeoOrigin
+from mavlink_bridge.transport import SERIAL_TX_BUFFER_BYTES, parse_url
 from sim_vehicle.firmware import FirmwareBase
 from sim_vehicle.offline import fly_offline_circle
 from sim_vehicle.params import AirframeParams, load_params
@@ -82,6 +83,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="TCP port served to any client (repeatable; default PX4 "
                         "0.0.0.0:5760+10N, ArduPlane 5760, 5762, 5763 +10N; off drops the "
                         "defaults and the ports given before it)")
+    m.add_argument("--serial", action="append", default=[], metavar="DEVICE[,BAUD]",
+                   help="serial port served as a UART (repeatable; BAUD default 115200): "
+                        "writes paced at BAUD/10 bytes/s through a transmit buffer of "
+                        "--serial-buffer bytes, frames that do not fit dropped and counted; "
+                        "DEVICE 'pty' creates a pseudo-terminal pair and prints the device "
+                        "the companion opens (e.g. --serial pty,57600)")
+    m.add_argument("--serial-buffer", type=int, default=SERIAL_TX_BUFFER_BYTES,
+                   metavar="BYTES",
+                   help="transmit buffer of each --serial port (default "
+                        f"{SERIAL_TX_BUFFER_BYTES}, a few frames as an autopilot's UART)")
+    m.add_argument("--link-delay", metavar="S[,UP_S]",
+                   help="add S vehicle seconds to everything sent and UP_S (default S) "
+                        "to everything received, on every endpoint (a slow radio)")
     m.add_argument("--home", default="47.397742,8.545594,488", metavar="LAT,LON,ALT",
                    help="geodetic home = local NED origin, altitude MSL in m "
                         "(default 47.397742,8.545594,488 as PX4 SITL)")
@@ -117,6 +131,38 @@ def _tcp(items: list[str] | None) -> str | list[str] | None:
         else:
             ports.append(item)
     return ports or None
+
+
+def serial_urls(items: list[str]) -> list[str]:
+    """The --serial flags as connection strings: DEVICE[,BAUD], or pty[,BAUD]."""
+    urls = []
+    for item in items:
+        device, _, baud = item.partition(",")
+        url = f"pty:{baud}" if device == "pty" else item
+        try:
+            endpoint = parse_url(url)
+        except ConfigError as exc:
+            raise ConfigError(f"--serial {item!r}: {exc}") from None
+        if endpoint.scheme not in ("serial", "pty"):
+            raise ConfigError(f"--serial {item!r}: expected DEVICE[,BAUD] or pty[,BAUD]")
+        urls.append(endpoint.url)
+    return urls
+
+
+def parse_link_delay(text: str | None, speedup: float) -> tuple[float, float]:
+    """--link-delay S[,UP_S] (vehicle seconds) as wall seconds (send, receive)."""
+    if text is None:
+        return (0.0, 0.0)
+    parts = text.split(",")
+    try:
+        values = [float(v) for v in parts]
+    except ValueError:
+        values = []
+    if len(values) == 1:
+        values *= 2
+    if len(values) != 2 or not all(math.isfinite(v) and 0.0 <= v <= 10.0 for v in values):
+        raise ConfigError(f"--link-delay {text!r}: expected S[,UP_S], seconds in [0, 10]")
+    return (values[0] / speedup, values[1] / speedup)
 
 
 def make_firmware(autopilot: str, vehicle: SimVehicle, *, manual_control: bool = False,
@@ -176,8 +222,14 @@ def _serve(args: argparse.Namespace, params: AirframeParams, wind: WindModel,
         firmware.home_alt_msl_m = origin.alt_msl_m
     _apply_params(firmware, args.param)
     urls = server_endpoints(args.instance, args.out, _tcp(args.tcp), args.autopilot)
+    urls += serial_urls(args.serial)
+    delay = parse_link_delay(args.link_delay, args.speedup)
+    if not 280 <= args.serial_buffer <= 1 << 20:
+        raise ConfigError(f"--serial-buffer: must be in 280..{1 << 20} bytes "
+                          f"(a frame is up to 280), got {args.serial_buffer}")
     endpoint = VehicleEndpoint.open(firmware, urls, system_id=sysid, origin=origin,
-                                    tlog_path=args.tlog)
+                                    tlog_path=args.tlog, link_delay_s=delay,
+                                    serial_tx_buffer_bytes=args.serial_buffer)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -187,6 +239,7 @@ def _serve(args: argparse.Namespace, params: AirframeParams, wind: WindModel,
           f"{s.altitude_m:.0f} m over {origin.lat_deg:.6f},{origin.lon_deg:.6f},"
           f"{origin.alt_msl_m:g}; endpoints {' '.join(endpoint.link.urls)}; "
           f"speedup {args.speedup:g}x; manual control {args.manual_control}"
+          f"{f'; link delay {args.link_delay} s' if args.link_delay else ''}"
           f"{'; guidance extension on' if args.guidance_extension else ''}", flush=True)
     try:
         summary = endpoint.run(speedup=args.speedup, duration_s=args.duration, stop=stop)

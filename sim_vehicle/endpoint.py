@@ -7,8 +7,9 @@ the last step (setpoints, commands, parameter and time requests) and act on it, 
 the firmware one dt, send the streams due at the new sim time, then the firmware's
 events as STATUSTEXT; when the mode or armed state changed, the HEARTBEAT changes and
 one is sent at once (the link keeps sending it at 1 Hz of wall time). Every time field
-is sim time: time_boot_ms = sim time, TIMESYNC tc1 = sim time in ns, SYSTEM_TIME =
-start epoch + sim time. `run` paces the steps against time.monotonic() with a
+is sim time: time_boot_ms = sim time, TIMESYNC tc1 = the vehicle clock in ns (the
+sim time of the last state sent, run forward at the speed-up: `vehicle_time_at`),
+SYSTEM_TIME = start epoch + sim time. `run` paces the steps against time.monotonic() with a
 deadline schedule at `speedup` times real time; a step that starts late by more than
 one step period (and more than OVERRUN_MIN_S, below which lateness is the OS timer's
 jitter) is an overrun: it runs at once, without sleeping, to catch up. More than
@@ -25,6 +26,7 @@ the firmware (ArduPlane's GCS failsafe watches SYSID_MYGCS's).
 
 from __future__ import annotations
 
+import collections
 import math
 import threading
 import time
@@ -40,6 +42,7 @@ from mavlink_bridge.link import Link
 from mavlink_bridge.messages import Message
 from mavlink_bridge.setpoints import SetpointLimits, SetpointRejected
 from mavlink_bridge.telemetry import GeoOrigin
+from mavlink_bridge.transport import SERIAL_TX_BUFFER_BYTES
 from mavlink_bridge.vocabulary import AttitudeCommand, GuidanceCommand, VehicleState
 from sim_vehicle.command_protocol import CommandServer
 from sim_vehicle.firmware import FirmwareBase
@@ -101,6 +104,8 @@ class RunSummary:
     commands_unsupported: int
     link_sent: int
     link_received: int
+    serial_tx_dropped: int | None = None
+    """Frames the serial endpoints' transmit buffers dropped; None without one."""
 
     def line(self) -> str:
         ratio = self.sim_s / self.wall_s if self.wall_s > 0 else math.inf
@@ -112,6 +117,8 @@ class RunSummary:
             f"{f' ({codes})' if codes else ''}; offboard losses {self.offboard_losses}; "
             f"commands {self.commands} (unsupported {self.commands_unsupported}); "
             f"link sent {self.link_sent} received {self.link_received}"
+            + ("" if self.serial_tx_dropped is None
+               else f"; serial tx dropped {self.serial_tx_dropped}")
         )
 
 
@@ -120,9 +127,14 @@ class VehicleEndpoint:
 
     def __init__(
         self, firmware: FirmwareBase, link: Link, *, origin: GeoOrigin = PX4_SITL_HOME,
-        unix_epoch_s: float | None = None,
+        unix_epoch_s: float | None = None, receive_delay_s: float = 0.0,
     ) -> None:
         self.firmware, self.link, self.origin = firmware, link, origin
+        self.receive_delay_s = receive_delay_s
+        """Wall seconds a received message waits before it is handled (--link-delay)."""
+        self._held: collections.deque[Message] = collections.deque()
+        self._speedup = 1.0
+        self._clock: tuple[float, float] | None = None  # (perf_counter, vehicle s) at send
         self.system_id, self.component_id = link.source_system, link.source_component
         self.unix_epoch_s = time.time() if unix_epoch_s is None else unix_epoch_s
         self.streams = StreamScheduler(firmware.vehicle.dt, start_s=firmware.state.time_s)
@@ -160,13 +172,19 @@ class VehicleEndpoint:
     def open(
         cls, firmware: FirmwareBase, urls: Sequence[str], *, system_id: int = 1,
         origin: GeoOrigin = PX4_SITL_HOME, tlog_path: str | None = None,
+        link_delay_s: tuple[float, float] = (0.0, 0.0),
+        serial_tx_buffer_bytes: int = SERIAL_TX_BUFFER_BYTES,
     ) -> VehicleEndpoint:
-        """Open the link (LinkError naming a URL that cannot be opened) and serve it."""
+        """Open the link (LinkError naming a URL that cannot be opened) and serve it.
+
+        link_delay_s: wall seconds added to everything sent and to everything received.
+        """
         link = Link.open_server(
             list(urls), source_system=system_id, source_component=ids.MAV_COMP_ID_AUTOPILOT1,
-            heartbeat=firmware.heartbeat(), tlog_path=tlog_path,
+            heartbeat=firmware.heartbeat(), tlog_path=tlog_path, send_delay_s=link_delay_s[0],
+            serial_tx_buffer_bytes=serial_tx_buffer_bytes,
         )  # fmt: skip
-        return cls(firmware, link, origin=origin)
+        return cls(firmware, link, origin=origin, receive_delay_s=link_delay_s[1])
 
     def close(self) -> None:
         self.link.close()
@@ -177,7 +195,7 @@ class VehicleEndpoint:
     # --- one step ------------------------------------------------------------------
     def tick(self) -> VehicleState:
         """Handle what arrived, step the firmware, send what is due."""
-        for msg in self.link.drain():
+        for msg in self._arrived():
             handler = self._handlers.get(msg.get_type())
             if handler is not None:
                 handler(msg)
@@ -193,7 +211,28 @@ class VehicleEndpoint:
             fw = self.firmware
             if (fw.mode, fw.armed, fw.terminated) != self._hb_key:
                 self._sync_heartbeat()
+        self._clock = (time.perf_counter(), state.time_s)
         return state
+
+    def _arrived(self) -> list[Message]:
+        """What arrived, less what the receive delay still holds back."""
+        if self.receive_delay_s <= 0:
+            return self.link.drain()
+        self._held.extend(self.link.drain())
+        due = time.perf_counter() - self.receive_delay_s
+        out = []
+        while self._held and getattr(self._held[0], "rx_perf_s", 0.0) <= due:
+            out.append(self._held.popleft())
+        return out
+
+    def vehicle_time_at(self, perf_s: float) -> float:
+        """The vehicle clock (s) at a time.perf_counter() instant: the time of the last
+        state sent, advanced at the speed-up since it was sent. A sample stamped T went
+        out when this clock read T, so its age over the link is the link's delay."""
+        if self._clock is None:
+            return self.firmware.state.time_s
+        sent_perf, sent_s = self._clock
+        return sent_s + (perf_s - sent_perf) * self._speedup
 
     def _send_named(self, name: str) -> None:
         msg = self._encoders[name]()
@@ -333,7 +372,13 @@ class VehicleEndpoint:
                 self.link.send(reply)
 
     def _on_timesync(self, msg: Message) -> None:
-        reply = am.timesync_reply(msg, self.firmware.state.time_s)
+        """tc1 = the vehicle clock half-way between the request's arrival and now: the
+        request waits here up to a step (and the receive delay), and stamping the middle
+        of that wait keeps the client's estimate (tc1 at the middle of its round trip)
+        unbiased, as NTP's two server stamps do."""
+        now = time.perf_counter()
+        arrived = getattr(msg, "rx_perf_s", now) + self.receive_delay_s
+        reply = am.timesync_reply(msg, self.vehicle_time_at(0.5 * (min(arrived, now) + now)))
         if reply is not None:
             self.link.send(reply)
 
@@ -350,6 +395,7 @@ class VehicleEndpoint:
         if not (math.isfinite(speedup) and speedup > 0):
             raise ConfigError(f"speedup {speedup} must be > 0")
         stop = stop or threading.Event()
+        self._speedup = speedup
         period = self.firmware.vehicle.dt / speedup
         late = max(period, OVERRUN_MIN_S)
         start = deadline = time.monotonic()
@@ -382,4 +428,6 @@ class VehicleEndpoint:
             offboard_losses=c.offboard_losses, commands=self.commands_handled,
             commands_unsupported=self.commands.unsupported, link_sent=link.sent,
             link_received=link.received,
+            serial_tx_dropped=(link.tx_dropped if any(self.link.capacities_Bps())
+                               else None),
         )  # fmt: skip
