@@ -37,7 +37,7 @@ import select
 import struct
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 from mavlink_bridge import ids
@@ -178,6 +178,7 @@ class Link:
         self._queue: collections.deque[Message] = collections.deque(maxlen=queue_size)
         self._queue_cond = threading.Condition()
         self._subs: tuple[Subscription, ...] = ()
+        self._responders: dict[str, Callable[[Message], None]] = {}
         self._parsers: dict[tuple[int, object], object] = {}
         self._n = collections.Counter[str]()
         self.last_io_error = ""
@@ -409,6 +410,19 @@ class Link:
             self._queue.clear()
         return out
 
+    def set_responder(self, msg_type: str, handler: Callable[[Message], None] | None) -> None:
+        """Hand every message of msg_type to handler as soon as it is parsed, in the
+        thread that reads (the I/O thread, or pump()'s caller), instead of queueing it:
+        for answers that must not wait for the consumer, as an autopilot's receive
+        thread answers TIMESYNC. The handler must be quick and must not block; None
+        removes it."""
+        responders = dict(self._responders)
+        if handler is None:
+            responders.pop(msg_type, None)
+        else:
+            responders[msg_type] = handler
+        self._responders = responders
+
     def subscribe(self, *types: str, maxlen: int = 1024) -> Subscription:
         """A private queue of the given message types, from now until its close()."""
         sub = Subscription(self, frozenset(types), maxlen)
@@ -570,6 +584,10 @@ class Link:
                 self._n["received"] += 1
             if self._tlog is not None:
                 self._tlog.write(bytes(msg.get_msgbuf()), min(index, SENT_CHANNEL - 1))
+            responder = self._responders.get(msg.get_type())
+            if responder is not None:
+                responder(msg)
+                continue
             with self._queue_cond:
                 full = len(self._queue) == self._queue.maxlen
                 self._queue.append(msg)

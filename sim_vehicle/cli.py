@@ -32,6 +32,9 @@ from sim_vehicle.vehicle import SimVehicle
 from sim_vehicle.wind import WindModel, parse_wind
 
 OFFLINE_DURATION_S = 160.0
+DELAY_SWITCH_INTERVAL_S = 1e-4
+"""GIL switch interval with --link-delay: a delayed frame leaves on time even while a
+step computes (Python's default, 5 ms, would add up to that much to the delay)."""
 START_HELP = (
     "airborne (the only start): in the air at Table II (120 m above home, 25 m/s, "
     "heading north), armed, AUTO_LOITER around that point - a flapping-wing is "
@@ -224,6 +227,8 @@ def _serve(args: argparse.Namespace, params: AirframeParams, wind: WindModel,
     urls = server_endpoints(args.instance, args.out, _tcp(args.tcp), args.autopilot)
     urls += serial_urls(args.serial)
     delay = parse_link_delay(args.link_delay, args.speedup)
+    if any(delay):  # the delay line's thread gets the GIL within 0.1 ms, not 5 ms
+        sys.setswitchinterval(DELAY_SWITCH_INTERVAL_S)
     if not 280 <= args.serial_buffer <= 1 << 20:
         raise ConfigError(f"--serial-buffer: must be in 280..{1 << 20} bytes "
                           f"(a frame is up to 280), got {args.serial_buffer}")

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 from mavlink_bridge import autopilot_messages as am
 from mavlink_bridge import ids, setpoints, telemetry
 from mavlink_bridge.commands import command_ack
+from mavlink_bridge.delay import DelayLine
 from mavlink_bridge.errors import ConfigError
 from mavlink_bridge.identity import server_urls
 from mavlink_bridge.link import Link
@@ -153,7 +154,6 @@ class VehicleEndpoint:
             "PARAM_REQUEST_LIST": self._on_param,
             "PARAM_REQUEST_READ": self._on_param,
             "PARAM_SET": self._on_param,
-            "TIMESYNC": self._on_timesync,
             "MISSION_REQUEST_LIST": self._on_mission_list,
             "HEARTBEAT": self._on_heartbeat,
         }
@@ -167,6 +167,9 @@ class VehicleEndpoint:
         self.commands = CommandServer(firmware, self.streams, REQUESTABLE, self._now,
                                       extra_commands)
         self._sync_heartbeat()
+        self._timesync_hold = (DelayLine(receive_delay_s, self._answer_timesync, "timesync")
+                               if receive_delay_s > 0 else None)
+        link.set_responder("TIMESYNC", self._on_timesync)
 
     @classmethod
     def open(
@@ -187,6 +190,9 @@ class VehicleEndpoint:
         return cls(firmware, link, origin=origin, receive_delay_s=link_delay_s[1])
 
     def close(self) -> None:
+        self.link.set_responder("TIMESYNC", None)
+        if self._timesync_hold is not None:
+            self._timesync_hold.close()
         self.link.close()
 
     def _now(self) -> float:
@@ -372,13 +378,15 @@ class VehicleEndpoint:
                 self.link.send(reply)
 
     def _on_timesync(self, msg: Message) -> None:
-        """tc1 = the vehicle clock half-way between the request's arrival and now: the
-        request waits here up to a step (and the receive delay), and stamping the middle
-        of that wait keeps the client's estimate (tc1 at the middle of its round trip)
-        unbiased, as NTP's two server stamps do."""
-        now = time.perf_counter()
-        arrived = getattr(msg, "rx_perf_s", now) + self.receive_delay_s
-        reply = am.timesync_reply(msg, self.vehicle_time_at(0.5 * (min(arrived, now) + now)))
+        """Answered in the link's reading thread as soon as it arrives (after the receive
+        delay), as PX4's and ArduPilot's receivers answer: not at the next step."""
+        if self._timesync_hold is not None:
+            self._timesync_hold.put(msg)
+        else:
+            self._answer_timesync(msg)
+
+    def _answer_timesync(self, msg: Message) -> None:
+        reply = am.timesync_reply(msg, self.vehicle_time_at(time.perf_counter()))
         if reply is not None:
             self.link.send(reply)
 
