@@ -108,3 +108,29 @@ def test_unplugged_device_is_reopened(pool, tmp_path: Path):
     finally:
         os.close(master)
         os.close(slave)
+
+
+def test_companion_uplink_is_paced_and_counts_its_drops(pool):
+    """100 Hz SET_ATTITUDE_TARGET (51 B: 5.1 kB/s) fits 57600 baud; 200 Hz does not."""
+    from mavlink_bridge import setpoints
+    from mavlink_bridge.link import Target
+    from mavlink_bridge.vocabulary import AttitudeCommand
+
+    vehicle = pool.open("pty:57600", heartbeat=None)
+    slave = vehicle.urls[0].removeprefix("pty:").rsplit(",", 1)[0]
+    companion = pool.open(f"{slave},57600", source_system=2, heartbeat=None)
+    cmd = AttitudeCommand(0.1, 0.05, 0.3, 0.6)
+    msg = setpoints.encode_attitude(cmd, Target(1, 1), time_boot_ms=1)
+    assert len(msg.pack(ids.dialect.MAVLink(None))) == 51
+    for hz, n in ((100, 100), (200, 200)):
+        before = companion.counters().tx_dropped
+        start = time.monotonic()
+        for i in range(n):
+            companion.send(msg)
+            time.sleep(max(0.0, start + (i + 1) / hz - time.monotonic()))
+        dropped = companion.counters().tx_dropped - before
+        if hz == 100:
+            assert dropped == 0
+        else:  # 1 s at 10.2 kB/s: (5760 + 512) / 51 = 123 fit, ~77 dropped
+            assert 70 <= dropped <= 85, dropped
+    assert wait_until(lambda: vehicle.counters().received == 300 - dropped, timeout_s=2.0)

@@ -138,3 +138,19 @@ def test_57600_delivers_baud_over_10_and_fw_sim_counts_the_drops(serial_sim):
     # line the buffer is full by then: the message that ticks the companion starves
     assert lpn_hz < 10.0
     assert link.counters().bad_crc == 0  # frames are dropped whole, never cut
+
+
+@pytest.mark.parametrize(("args", "needle"), [
+    (["--serial", "udpin:127.0.0.1:5"], "--serial 'udpin:127.0.0.1:5': expected DEVICE"),
+    (["--serial", "/dev/fw-no-such-tty,57600"], "/dev/fw-no-such-tty,57600: no such device"),
+    (["--serial", "pty,fast"], "--serial 'pty,fast'"),
+    (["--serial", "pty", "--serial-buffer", "100"], "--serial-buffer"),
+    (["--link-delay", "soon"], "--link-delay 'soon'"),
+    (["--link-delay", "0.1,-1"], "--link-delay '0.1,-1'"),
+])
+def test_bad_serial_and_delay_flags_exit_2_with_one_line(args, needle):
+    r = subprocess.run([sys.executable, "-m", "sim_vehicle.cli", "--tcp", "off",
+                        "--out", f"udpout:127.0.0.1:{free_port()}", *args],
+                       capture_output=True, text=True, timeout=30, check=False)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and needle in lines[0], r.stderr
