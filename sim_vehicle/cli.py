@@ -7,7 +7,9 @@ defaults. `--autopilot ardupilot` makes it an ArduPlane (serving TCP 5760, 5762 
 5763 + 10 N, as ArduPilot SITL's SERIAL0..2, besides the same UDP outs); docs/emulator.md
 says what each personality does. The vehicle starts airborne at the paper's Table II
 state (120 m, 25 m/s, heading north), armed, loitering around that point. `--speedup`
-runs sim time faster than the wall clock; every message carries sim time.
+runs sim time faster than the wall clock; every message carries sim time. `--serial
+DEVICE[,BAUD]` (or `pty,BAUD`: a new pseudo-terminal pair) adds a serial port paced as
+a UART; `--link-delay` slows every endpoint down (docs/serial.md).
 SIGINT/SIGTERM stop it cleanly with a summary. `fw-sim --offline` flies the paper's
 circle in-process and prints its tracking error.
 """
