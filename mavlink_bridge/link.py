@@ -37,10 +37,11 @@ import select
 import struct
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 from mavlink_bridge import ids
+from mavlink_bridge.delay import MAX_DELAY_S, DelayLine
 from mavlink_bridge.errors import ConfigError, LinkError
 from mavlink_bridge.identity import (
     COMPANION_HEARTBEAT,
@@ -54,7 +55,12 @@ from mavlink_bridge.identity import (
 from mavlink_bridge.messages import Message, message_source, message_to_dict
 from mavlink_bridge.peers import PeerInfo, PeerTable
 from mavlink_bridge.tlog import SENT_CHANNEL, TlogWriter
-from mavlink_bridge.transport import Transport, open_transport, parse_url
+from mavlink_bridge.transport import (
+    SERIAL_TX_BUFFER_BYTES,
+    Transport,
+    open_transport,
+    parse_url,
+)
 
 __all__ = [
     "COMPANION_HEARTBEAT",
@@ -96,6 +102,9 @@ class LinkCounters:
     """Frames that reached no peer on any endpoint (none connected yet, or an error)."""
     io_errors: int
     """Unexpected errors of the I/O thread (the last one is in Link.last_io_error)."""
+    tx_dropped: int = 0
+    """Frames a serial endpoint dropped because its transmit buffer was full: more was
+    sent than baud / 10 bytes/s carries (mavlink_bridge.uart)."""
 
 
 class Subscription:
@@ -151,8 +160,11 @@ class Link:
         signing: SigningSpec | None,
         peers: PeerTable,
         queue_size: int,
+        send_delay_s: float = 0.0,
     ) -> None:
         self._transports = transports
+        self._delay = (DelayLine(send_delay_s, self._write_now, "mavlink-delay")
+                       if send_delay_s > 0 else None)
         self.source_system, self.source_component = ident
         self._tlog, self._heartbeat, self._signing = tlog, heartbeat, signing
         self._peers = peers
@@ -166,6 +178,7 @@ class Link:
         self._queue: collections.deque[Message] = collections.deque(maxlen=queue_size)
         self._queue_cond = threading.Condition()
         self._subs: tuple[Subscription, ...] = ()
+        self._responders: dict[str, Callable[[Message], None]] = {}
         self._parsers: dict[tuple[int, object], object] = {}
         self._n = collections.Counter[str]()
         self.last_io_error = ""
@@ -193,13 +206,21 @@ class Link:
         heartbeat_timeout_s: float = 3.0,
         signing: SigningSpec | None = None,
         queue_size: int = 4096,
+        serial_tx_buffer_bytes: int = SERIAL_TX_BUFFER_BYTES,
+        send_delay_s: float = 0.0,
     ) -> Link:
         """Open one connection string, or several as one link.
 
         ConfigError for bad syntax or settings (nothing is opened); LinkError naming
-        the string when a port is in use, a host refuses, or a device is missing.
-        heartbeat=None sends no HEARTBEAT.
+        the string when a port is in use, a host refuses, or a device is missing or
+        locked by another program. heartbeat=None sends no HEARTBEAT. Serial and pty
+        endpoints send at most baud / 10 bytes/s through a transmit buffer of
+        serial_tx_buffer_bytes; what does not fit is dropped (counters().tx_dropped).
+        send_delay_s > 0 holds every write (heartbeats too) that many wall seconds
+        before it goes out, as a slow link would (mavlink_bridge.delay).
         """
+        if not (math.isfinite(send_delay_s) and 0.0 <= send_delay_s <= MAX_DELAY_S):
+            raise ConfigError(f"send_delay_s {send_delay_s} must be in [0, {MAX_DELAY_S:g}]")
         urls = [url] if isinstance(url, str) else list(url)
         if not urls:
             raise ConfigError("no connection string given")
@@ -213,7 +234,8 @@ class Link:
         transports: list[Transport] = []
         try:
             for endpoint in endpoints:
-                transports.append(open_transport(endpoint))
+                transports.append(
+                    open_transport(endpoint, tx_buffer_bytes=serial_tx_buffer_bytes))
         except BaseException:
             for t in transports:
                 t.close()
@@ -222,7 +244,8 @@ class Link:
             raise
         peers = PeerTable(heartbeat_timeout_s)
         ident = (source_system, source_component)
-        return cls(transports, ident, tlog, heartbeat, signing, peers, queue_size)
+        return cls(transports, ident, tlog, heartbeat, signing, peers, queue_size,
+                   send_delay_s)
 
     @classmethod
     def open_server(
@@ -308,6 +331,12 @@ class Link:
         self._write_out(frame, 1)
 
     def _write_out(self, data: bytes, frames: int) -> None:
+        if self._delay is not None:
+            self._delay.put(data, frames)
+        else:
+            self._write_now(data, frames)
+
+    def _write_now(self, data: bytes, frames: int) -> None:
         reached = 0 if self._stop.is_set() else sum(t.write(data) for t in self._transports)
         with self._count_lock:
             self._n["sent"] += frames
@@ -381,6 +410,19 @@ class Link:
             self._queue.clear()
         return out
 
+    def set_responder(self, msg_type: str, handler: Callable[[Message], None] | None) -> None:
+        """Hand every message of msg_type to handler as soon as it is parsed, in the
+        thread that reads (the I/O thread, or pump()'s caller), instead of queueing it:
+        for answers that must not wait for the consumer, as an autopilot's receive
+        thread answers TIMESYNC. The handler must be quick and must not block; None
+        removes it."""
+        responders = dict(self._responders)
+        if handler is None:
+            responders.pop(msg_type, None)
+        else:
+            responders[msg_type] = handler
+        self._responders = responders
+
     def subscribe(self, *types: str, maxlen: int = 1024) -> Subscription:
         """A private queue of the given message types, from now until its close()."""
         sub = Subscription(self, frozenset(types), maxlen)
@@ -408,6 +450,7 @@ class Link:
             dropped=n.get("dropped", 0),
             send_failures=n.get("send_failures", 0),
             io_errors=n.get("io_errors", 0),
+            tx_dropped=sum(t.tx_dropped for t in self._transports),
         )
 
     @property
@@ -433,6 +476,15 @@ class Link:
     def local_address(self, index: int = 0) -> tuple[str, int] | None:
         """(host, port) the index-th endpoint is bound to (to learn a port-0 bind)."""
         return self._transports[index].local_address
+
+    def capacity_Bps(self, index: int = 0) -> float | None:
+        """Bytes/s each direction of the index-th endpoint carries: baud / 10 for a
+        serial or pty endpoint (8N1), None for UDP and TCP (not rate-limited here)."""
+        return self._transports[index].capacity_Bps
+
+    def capacities_Bps(self) -> tuple[float | None, ...]:
+        """capacity_Bps of every endpoint, in the order opened."""
+        return tuple(t.capacity_Bps for t in self._transports)
 
     def connected(self, index: int = 0) -> bool:
         """False while the index-th endpoint (tcp client, serial) is down and retried."""
@@ -532,6 +584,10 @@ class Link:
                 self._n["received"] += 1
             if self._tlog is not None:
                 self._tlog.write(bytes(msg.get_msgbuf()), min(index, SENT_CHANNEL - 1))
+            responder = self._responders.get(msg.get_type())
+            if responder is not None:
+                responder(msg)
+                continue
             with self._queue_cond:
                 full = len(self._queue) == self._queue.maxlen
                 self._queue.append(msg)
@@ -562,6 +618,8 @@ class Link:
         self._stop.set()
         self._wake()
         self._thread.join(timeout=2.0)
+        if self._delay is not None:
+            self._delay.close()
         with self._send_lock:
             for t in self._transports:
                 t.close()
