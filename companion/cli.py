@@ -116,9 +116,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="connect, check, run the controller on the live samples and print "
                         "(stdout, one JSON line each) the setpoints it would send; send no "
                         "setpoint, no mode change, no arm/disarm, no parameter: only the "
-                        "heartbeat and the stream-rate requests leave")
+                        "heartbeat, the stream-rate requests and TIMESYNC leave (and, for a "
+                        "mission, one REQUEST_MESSAGE of HOME_POSITION)")
     p.add_argument("--no-stream-requests", action="store_true",
                    help="ask for no telemetry rates (fly on what the autopilot streams)")
+    p.add_argument("--rate", type=_positive, default=None, metavar="HZ",
+                   help="control rate: position (and airspeed) streams and the controller's "
+                        "sample period (default 100; lowered on a serial link too slow for "
+                        "it)")
+    p.add_argument("--strict-rate", action="store_true",
+                   help="refuse (exit 4) instead of lowering the rate on a slow link")
+    p.add_argument("--max-sample-age", type=_positive, default=0.5, metavar="S",
+                   help="do not fly on a position sample older than S vehicle seconds "
+                        "(TIMESYNC; default 0.5)")
     p.add_argument("--min-altitude", type=float, default=10.0, metavar="M",
                    help="refuse to engage below this altitude above home (default 10)")
     p.add_argument("--min-airspeed", type=float, default=10.0, metavar="M/S",
@@ -202,7 +212,10 @@ def _flight_plan(args: argparse.Namespace) -> tuple[Controller, SegmentPath, Ses
     config = {"setpoint": args.setpoint, "autopilot": args.autopilot,
               "handback_mode": args.handback_mode, "limits": limits,
               "timeout_s": args.timeout, "status_line": sys.stderr.isatty(),
-              "dry_run": args.dry_run, "stream_requests": not args.no_stream_requests}
+              "dry_run": args.dry_run, "stream_requests": not args.no_stream_requests,
+              "strict_rate": args.strict_rate, "max_sample_age_s": args.max_sample_age}
+    if args.rate is not None:
+        config["telemetry_rate_hz"] = args.rate
     if args.identify:
         for flag, given in (("--duration", args.duration is not None),
                             ("--gains", args.gains is not None),
@@ -213,16 +226,28 @@ def _flight_plan(args: argparse.Namespace) -> tuple[Controller, SegmentPath, Ses
         test = StepTest()
         return test, identification_path(), SessionConfig(
             duration_s=test.plan.duration_s, diverged_m=math.inf, **config)
-    gains, flag = None, "--controller"
-    if args.gains is not None and args.controller in controller_names():
-        # an unknown name is refused below, as --controller's
-        gains = _flagged("--gains", lambda f: load_gains(f, controller=args.controller),
-                         args.gains)
-        flag = "--gains"  # a value that the controller refuses came from the file
-    controller = _flagged(flag, lambda name: make_controller(name, gains), args.controller)
+    controller = controller_at(args, args.rate)
     path = _flagged("--trajectory", load_trajectory, args.trajectory)
     duration = 160.0 if args.duration is None else args.duration
     return controller, path, SessionConfig(duration_s=duration, **config)
+
+
+RATE_SECTIONS = {"pid": "pid", "mfac": "mfac", "mfpc-pd": "mfpc", "mfpc-l1": "mfpc",
+                 "mpc": "mpc"}
+"""The gains section whose sample_period_s a control rate sets, per controller."""
+
+
+def controller_at(args: argparse.Namespace, rate_hz: float | None) -> Controller:
+    """The controller the options ask for, its law sampled at rate_hz (None: as tuned)."""
+    name, gains, flag = args.controller, None, "--controller"
+    if name in controller_names() and (args.gains is not None or rate_hz is not None):
+        # an unknown name is refused below, as --controller's
+        rate = None if rate_hz is None else {RATE_SECTIONS[name]: {
+            "sample_period_s": 1.0 / rate_hz}}
+        gains = _flagged("--gains" if args.gains else "--rate", lambda f: load_gains(
+            f, controller=name, overrides=rate), args.gains)
+        flag = "--gains" if args.gains else "--rate"  # a refused value came from there
+    return _flagged(flag, lambda n: make_controller(n, gains), name)
 
 
 def _trajectory_label(args: argparse.Namespace) -> str:
@@ -252,7 +277,8 @@ def _prepare(args: argparse.Namespace) -> tuple[CompanionSession, Link, ZenohTel
         raise LinkError(f"--connect {args.connect!r}: {exc}") from None
     logging.getLogger(PROG).info("connected: %s as system %d component %d", " ".join(
         link.urls), args.sysid, ids.MAV_COMP_ID_ONBOARD_COMPUTER)
-    session = CompanionSession(link, controller, path, config, attitude)
+    rebuild = None if args.identify else (lambda hz: controller_at(args, hz))
+    session = CompanionSession(link, controller, path, config, attitude, rebuild=rebuild)
     telemetry = None
     if zenoh_settings is not None:
         try:

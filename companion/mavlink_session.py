@@ -78,6 +78,12 @@ from mavlink_bridge.autopilots import (
     profile_for,
     profile_named,
 )
+from mavlink_bridge.bandwidth import (
+    ARDUPLANE_GUIDED_UPLINK,
+    PX4_ATTITUDE_UPLINK,
+    PX4_PATH_UPLINK,
+    budget,
+)
 from mavlink_bridge.commands import CommandResult, send_command, set_mode
 from mavlink_bridge.errors import ConfigError, FwUavError
 from mavlink_bridge.link import Link, LinkCounters, Target
@@ -90,6 +96,7 @@ from mavlink_bridge.telemetry import (
     origin_from_message,
     request_streams,
 )
+from mavlink_bridge.timesync import TimeSync
 from mavlink_bridge.vocabulary import Command, GuidanceCommand, VehicleState
 
 __all__ = ["SETPOINT_MODES", "CompanionSession", "ControlTaken", "EngageRefused",
@@ -117,6 +124,9 @@ GUIDED_COMMANDS = (ids.MAV_CMD_GUIDED_CHANGE_SPEED, ids.MAV_CMD_GUIDED_CHANGE_AL
                    ids.MAV_CMD_GUIDED_CHANGE_HEADING)
 NOT_SENT = "NOT_SENT"
 ORIGIN_MESSAGES = ("HOME_POSITION", "GPS_GLOBAL_ORIGIN")
+UPLINKS = {"attitude": PX4_ATTITUDE_UPLINK, "path": PX4_PATH_UPLINK,
+           "velocity": PX4_PATH_UPLINK, "guided": ARDUPLANE_GUIDED_UPLINK}
+"""What each setpoint writer sends per control tick (for the link budget)."""
 STATUS_MESSAGES = frozenset(("HEARTBEAT", "COMMAND_ACK", "STATUSTEXT"))
 """Taken before the samples of the batch they came in (the mode, who changed it, why)."""
 PROGRESS_EVERY_S = 10.0
@@ -171,10 +181,18 @@ class SessionConfig:
     diverged_m: float = DIVERGED_M
     """Position error that ends the flight as diverged (inf: never)."""
     dry_run: bool = False
-    """Run everything on the live samples but send no setpoint, no mode change, nothing
-    but heartbeats and (unless `stream_requests` is off) the stream-rate requests."""
+    """Run everything on the live samples but send no setpoint, no mode change: nothing
+    but heartbeats, TIMESYNC and (unless `stream_requests` is off) the stream-rate
+    requests (a mission adds one REQUEST_MESSAGE of HOME_POSITION)."""
     stream_requests: bool = True
     """Ask for the telemetry rates (off: fly on whatever the autopilot streams)."""
+    strict_rate: bool = False
+    """On a link too slow for telemetry_rate_hz, refuse instead of lowering the rates."""
+    max_sample_age_s: float = 0.5
+    """A position sample older than this (vehicle s, measured with TIMESYNC) is not flown
+    on: counted as stale (and missed)."""
+    timesync_period_s: float = 0.5
+    """Wall seconds between two TIMESYNC requests."""
 
     def __post_init__(self) -> None:
         if self.autopilot not in AUTOPILOT_CHOICES:
@@ -242,6 +260,14 @@ class SessionOutcome:
     dry_run: bool = False
     would_refuse: str = ""
     """Dry run: the pre-engage check that would have refused ('' when all passed)."""
+    control_rate_hz: float = 100.0
+    """The control (and position stream) rate flown: lower than asked on a slow link."""
+    bandwidth: str = ""
+    """The link budget's one line (serial links)."""
+    timesync: dict[str, float] = field(default_factory=dict)
+    """TIMESYNC: offset, round trip, rate, sample age median and p99 (our seconds)."""
+    stale_samples: int = 0
+    """Position samples older than max_sample_age_s, not flown on."""
 
     @property
     def clean(self) -> bool:
@@ -261,7 +287,8 @@ class CompanionSession:
     def __init__(self, link: Link, controller: Controller,
                  path: SegmentPath | GeoTrajectory, config: SessionConfig,
                  attitude_loop: AttitudeLoop | None = None,
-                 guided: GuidedSettings | None = None) -> None:
+                 guided: GuidedSettings | None = None,
+                 rebuild: Callable[[float], Controller] | None = None) -> None:
         self.link, self.controller, self.path, self.config = link, controller, path, config
         self._attitude_loop, self._guided = attitude_loop, guided or GuidedSettings()
         self.decoder = TelemetryDecoder()
@@ -292,7 +319,13 @@ class CompanionSession:
         self._out = sys.stdout
         self._control_seen = False
         self._status_at = self._mode_acked_at = 0.0
+        self._rate_hz = config.telemetry_rate_hz
         self._period_s = 1.0 / config.telemetry_rate_hz
+        self._rebuild = rebuild
+        self.bandwidth = ""
+        self.sync = TimeSync()
+        self._next_sync = 0.0
+        self.stale_samples = 0
         self.stream_results: dict[str, CommandResult] = {}
 
     def stop(self) -> None:
@@ -307,7 +340,11 @@ class CompanionSession:
     def _poll(self, timeout_s: float) -> list[Message]:
         """What arrived, oldest first, as soon as it holds a position sample; after
         timeout_s (or stop()) whatever came, maybe nothing."""
-        deadline = time.monotonic() + timeout_s
+        now = time.monotonic()
+        deadline = now + timeout_s
+        if now >= self._next_sync and not self._stop.is_set():  # off the per-sample work
+            self._next_sync = now + self.config.timesync_period_s
+            self.sync.request(self.link)
         tick = self._tick
         msgs: list[Message] = []
         while True:
@@ -364,12 +401,16 @@ class CompanionSession:
                 if state.time_s < oldest_s:
                     tally.skipped += 1
                     continue
+                if self._too_old(msg):
+                    self.stale_samples += 1
+                    continue
                 tally.late += state.time_s < newest_s
                 yield state, _arrival(msg)
 
     def _take(self, msg: Message) -> VehicleState | None:
         for observe in self.on_message:
             observe(msg)
+        self.sync.on_message(msg)
         state = self.decoder.update(msg)
         if state is None:
             kind = msg.get_type()
@@ -383,6 +424,15 @@ class CompanionSession:
                     self._origin_msg is None or kind == "HOME_POSITION"):
                 self._origin_msg = msg
         return state
+
+    def _too_old(self, msg: Message) -> bool:
+        """Older than max_sample_age_s of vehicle time by the TIMESYNC estimate (False
+        until the estimate has settled)."""
+        sync = self.sync
+        if len(sync.samples) < sync.best:
+            return False
+        age_s = sync.age_s(msg.time_boot_ms, _arrival(msg)) * sync.rate_est
+        return age_s > self.config.max_sample_age_s
 
     def _heartbeat(self) -> None:
         status = self.decoder.status()
@@ -434,6 +484,7 @@ class CompanionSession:
         with self.link.subscribe(TICK_MESSAGE, maxlen=256) as self._tick:
             self._wait_heartbeat()
             self._choose_dialect()
+            self._plan_bandwidth()
             if self.config.stream_requests:
                 self._request_streams()
             else:
@@ -504,11 +555,42 @@ class CompanionSession:
         line = {"time_s": self._dry_time_s, "message": message_to_dict(msg)["message"]}
         self._out.write(json.dumps(line) + "\n")
 
+    def _streams_wanted(self) -> dict[str, float]:
+        assert self.writer is not None
+        fast_airspeed = self.writer.needs_airspeed or self.controller.reads_airspeed
+        names = STREAMED_MESSAGES + (AIRSPEED_STREAMS if fast_airspeed else ())
+        return dict.fromkeys(names, self._rate_hz)
+
+    def _plan_bandwidth(self) -> None:
+        """On a rate-limited (serial) link: lower the control and stream rates to what the
+        link carries both ways, or refuse with strict_rate (EngageRefused)."""
+        capacity = self.link.capacity_Bps() if hasattr(self.link, "capacity_Bps") else None
+        if capacity is None or self.writer is None:
+            return
+        plan = budget(capacity_Bps=capacity, control_hz=self._rate_hz,
+                      streams_hz=self._streams_wanted(),
+                      uplink_per_tick=UPLINKS[self.writer.name])
+        self.bandwidth = plan.describe()
+        if plan.fits:
+            log.info("bandwidth: %s", self.bandwidth)
+            return
+        if self.config.strict_rate or not plan.feasible:
+            raise EngageRefused(f"refused: {self.bandwidth}"
+                                + (" (--strict-rate)" if plan.feasible else ""))
+        log.warning("bandwidth: %s; flying at %g Hz", self.bandwidth, plan.control_hz)
+        self._set_rate(plan.control_hz)
+
+    def _set_rate(self, rate_hz: float) -> None:
+        """Fly at another control rate: streams, sample period, the controller's own."""
+        self._rate_hz, self._period_s = rate_hz, 1.0 / rate_hz
+        if self._rebuild is not None:
+            self.controller = self._rebuild(rate_hz)
+
     def _request_streams(self) -> None:
         assert self.writer is not None
         fast_airspeed = self.writer.needs_airspeed or self.controller.reads_airspeed
         names = STREAMED_MESSAGES + (AIRSPEED_STREAMS if fast_airspeed else ())
-        rates = dict.fromkeys(names, self.config.telemetry_rate_hz)
+        rates = dict.fromkeys(names, self._rate_hz)
         self.stream_results = request_streams(self.link, rates, target=self.target)
         log.info("streams: %s", ", ".join(
             f"{n} {rates[n]:g} Hz {r.name}" for n, r in self.stream_results.items()))
@@ -641,6 +723,9 @@ class CompanionSession:
                  "vehicle time %.2f s", self.controller.name, cfg.duration_s, anchor.north_m,
                  anchor.east_m, math.degrees(anchor.course_rad), anchor.time_s)
         tally = Tally(anchor.time_s, self._period_s)
+        ts = self.sync.summary()
+        log.info("timesync: offset %.6f s, round trip %.2f ms, clock rate %.4f (%d exchanges)",
+                 ts["offset_s"], ts["rtt_min_s"] * 1e3, ts["rate"], ts["exchanges"])
         status = StatusLine(cfg.status_line)
         end_s = anchor.time_s + cfg.duration_s - 0.5 * self._period_s
         t_wall0 = time.perf_counter()
@@ -683,7 +768,9 @@ class CompanionSession:
             autopilot=self.profile.name, setpoint=writer.name,
             engaged_from=self.engaged_from, handback_mode=handback_mode,
             takeover=self.takeover, guided_commands=getattr(writer, "sent", 0),
-            dry_run=cfg.dry_run, would_refuse=self._would_refuse)
+            dry_run=cfg.dry_run, would_refuse=self._would_refuse,
+            control_rate_hz=self._rate_hz, bandwidth=self.bandwidth,
+            timesync=self.sync.summary(), stale_samples=self.stale_samples)
 
     def _fly_samples(self, loop: FlightLoop, anchor: VehicleState, tally: Tally,
                      status: StatusLine, end_s: float) -> str:

@@ -24,7 +24,11 @@ from), handback_mode (the mode asked for at the end, '' when none was: control t
 away or telemetry lost), takeover (null, or what the companion saw when someone else
 changed the mode: mode, vehicle_time_s, by, statustext), guided_commands (GUIDED_CHANGE_*
 sent), dry_run and would_refuse (--dry-run: the check that would have refused, '' when
-none).
+none), control_rate_hz (the rate flown: lower than asked on a serial link too slow for
+it), bandwidth (the link budget's line, serial links), timesync (offset_s, rtt_min_s,
+rtt_median_s, rate, exchanges, age_median_s and age_p99_s of the position samples, in
+our wall seconds: times `rate` for vehicle seconds), stale_samples (older than
+--max-sample-age by TIMESYNC: not flown on).
 """
 
 from __future__ import annotations
@@ -89,6 +93,10 @@ class FlightReport:
     guided_commands: int = 0
     dry_run: bool = False
     would_refuse: str = ""
+    control_rate_hz: float = 100.0
+    bandwidth: str = ""
+    timesync: dict[str, float] | None = None
+    stale_samples: int = 0
     identified: dict[str, float] | None = None
     """--identify: the fitted lags (tau_airspeed_s, tau_course_s)."""
 
@@ -111,7 +119,20 @@ class FlightReport:
             f"{scores}"
             f"  latency median {self.latency_us_median:.0f} us, p99 "
             f"{self.latency_us_p99:.0f} us; steps {self.steps} ({self.late_samples} late), "
-            f"missed {self.missed_steps}, rejected setpoints {self.rejected_setpoints}")
+            f"missed {self.missed_steps}, rejected setpoints {self.rejected_setpoints}"
+            f"{self._rate_text()}")
+
+    def _rate_text(self) -> str:
+        ts = self.timesync or {}
+        age = ts.get("age_p99_s")
+        text = f"\n  control rate {self.control_rate_hz:g} Hz" if self.bandwidth else ""
+        if self.bandwidth:
+            text += f" ({self.bandwidth})"
+        if age is not None and math.isfinite(age):
+            text += (f"\n  timesync: round trip {ts['rtt_min_s'] * 1e3:.2f} ms, sample age "
+                     f"median {ts['age_median_s'] * 1e3:.2f} ms, p99 {age * 1e3:.2f} ms "
+                     f"(wall); {self.stale_samples} stale")
+        return text
 
 
 def build_report(outcome: SessionOutcome, controller: str, trajectory: str,
@@ -139,7 +160,9 @@ def build_report(outcome: SessionOutcome, controller: str, trajectory: str,
         engaged_from=outcome.engaged_from, handback_mode=outcome.handback_mode,
         takeover=None if outcome.takeover is None else outcome.takeover.as_dict(),
         guided_commands=outcome.guided_commands, dry_run=outcome.dry_run,
-        would_refuse=outcome.would_refuse,
+        would_refuse=outcome.would_refuse, control_rate_hz=outcome.control_rate_hz,
+        bandwidth=outcome.bandwidth, timesync=dict(outcome.timesync),
+        stale_samples=outcome.stale_samples,
         identified=None if identified is None else {
             "tau_airspeed_s": identified.tau_airspeed_s,
             "tau_course_s": identified.tau_course_s})

@@ -1,9 +1,10 @@
 """fw-companion --dry-run against fw-sim: everything runs, nothing that steers is sent.
 
-The companion's own .tlog records both directions: what it sent must be heartbeats and
-stream-rate requests only, the vehicle's heartbeats must keep its mode, and the setpoints
-printed on stdout must be those the real flight code would have sent on the same
-samples (replayed here from the .tlog through the same decoder, flight loop and writer).
+The companion's own .tlog records both directions: what it sent must be heartbeats,
+stream-rate requests and TIMESYNC only, the vehicle's heartbeats must keep its mode,
+and the setpoints printed on stdout must be those the real flight code would have sent
+on the same samples (replayed from the .tlog through the same decoder, flight loop and
+writer).
 """
 
 from __future__ import annotations
@@ -86,7 +87,7 @@ def test_dry_run_sends_nothing_that_steers_and_prints_what_it_would(
     messages = _tlog(tlog)
     ours = [m for m in messages if m.get_srcComponent() == 191]
     kinds = {m.get_type() for m in ours}
-    assert kinds <= {"HEARTBEAT", "COMMAND_LONG"}, kinds
+    assert kinds <= {"HEARTBEAT", "COMMAND_LONG", "TIMESYNC"}, kinds
     assert {m.command for m in ours if m.get_type() == "COMMAND_LONG"} == {
         ids.MAV_CMD_SET_MESSAGE_INTERVAL}
     assert not kinds & STEERING
