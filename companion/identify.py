@@ -58,7 +58,7 @@ class IdentifiedLags:
 
     def as_gains_toml(self) -> str:
         """The MPC's keys, and (commented out: a sensitivity, off in companion/config/gains.toml)
-        MFPC-L1's turn preview, whose lead is the course lag (README *Corners*)."""
+        MFPC-L1's turn preview, whose lead is the course lag (docs/results.md *Corners*)."""
         return (f"[mpc]\ntau_airspeed_s = {self.tau_airspeed_s:.3f}\n"
                 f"tau_course_s = {self.tau_course_s:.3f}\n"
                 f"# [mfpc_l1]\n# turn_preview_s = {self.tau_course_s:.3f}\n")

@@ -1,9 +1,10 @@
-"""The README's result tables, written from and checked against fw-reproduce's figures.
+"""The published result tables (docs/results.md): written from fw-reproduce's figures
+and checked against them.
 
 A number we publish must come from a command anyone can rerun: `fw-reproduce
---markdown FILE` writes each scenario's table in the README's form (the paper's RMSE,
+--markdown FILE` writes each scenario's table in the published form (the paper's RMSE,
 ours, their ratio, ours after 20 s, cross-track, max error, compute per step), and
-`fw-reproduce --check-readme README.md` flies the scenarios again and lists every
+`fw-reproduce --check-readme docs/results.md` flies the scenarios again and lists every
 published figure that the run does not give. Compute times depend on the host, so the
 check compares only the flown figures, which are deterministic (the emulator and the
 controllers are seeded and replay bit for bit).
@@ -22,7 +23,7 @@ Row = Mapping[str, object]
 
 HEADER = ("| controller | paper RMSE m | ours RMSE m | ours/paper | ours after 20 s m "
           "| cross-track m | max m | step us (median / p99) |")
-# the columns the check compares: (README column, JSON key or "ratio", format)
+# the columns the check compares: (published column, JSON key or "ratio", format)
 CHECKED = (("ours RMSE m", "rmse_m", "{:.4f}"), ("ours/paper", "ratio", "{:.2f}"),
            ("ours after 20 s m", "rmse_settled_m", "{:.4f}"),
            ("cross-track m", "xtrack_rmse_m", "{:.4f}"), ("max m", "max_err_m", "{:.2f}"))
@@ -70,7 +71,7 @@ def _cells(row: Row, paper_m: float | None) -> dict[str, str]:
 
 def markdown_tables(results: Mapping[str, Mapping[str, Row]],
                     paper: Mapping[str, Mapping[str, float]]) -> str:
-    """Each scenario's table, headed **name**, in the README's form."""
+    """Each scenario's table, headed **name**, in the published form."""
     columns = [c.strip() for c in HEADER.strip("|").split("|")]
     out = []
     for scenario, rows in results.items():
@@ -83,10 +84,10 @@ def markdown_tables(results: Mapping[str, Mapping[str, Row]],
 
 
 def published_tables(text: str) -> dict[str, dict[str, dict[str, str]]]:
-    """The tables of a README in that form: {scenario: {controller: {column: cell}}}.
+    """The tables of a results page in that form: {scenario: {controller: {column: cell}}}.
 
     A table belongs to the scenario named by the last line that starts with **name**
-    (the README adds a description after the name) before its header.
+    (the page adds a description after the name) before its header.
     """
     tables: dict[str, dict[str, dict[str, str]]] = {}
     scenario: str | None = None
@@ -109,9 +110,9 @@ def published_tables(text: str) -> dict[str, dict[str, dict[str, str]]]:
 
 def check_published(text: str, results: Mapping[str, Mapping[str, Row]],
                     paper: Mapping[str, Mapping[str, float]]) -> list[str]:
-    """Every flown figure of the README's tables that `results` does not give, one line
+    """Every flown figure of the published tables that `results` does not give, one line
     each ('scenario / controller / column: published X, flown Y'); also a table or row
-    that the run has and the README lacks. Empty when all agree."""
+    that the run has and the page lacks. Empty when all agree."""
     published = published_tables(text)
     problems = []
     for scenario, rows in results.items():
@@ -138,8 +139,8 @@ TURBULENCE_HEADER_START = "| controller | light | moderate | severe |"
 
 
 def turbulence_cell(row: Row) -> str:
-    """'mean (mean after 20 s)' of a fwuav_tools.robustness row, as the README prints it: three
-    decimals below 10 m, four significant digits above."""
+    """'mean (mean after 20 s)' of a fwuav_tools.robustness row, as the results page
+    prints it: three decimals below 10 m, four significant digits above."""
     def fmt(v: object) -> str:
         if not isinstance(v, (int, float)) or not math.isfinite(v):
             return "-"
@@ -149,7 +150,7 @@ def turbulence_cell(row: Row) -> str:
 
 
 def turbulence_table(results: Mapping[str, Mapping[str, Row]]) -> str:
-    """The README's turbulence table from {intensity: {controller: row}} (light, moderate,
+    """The published turbulence table from {intensity: {controller: row}} (light, moderate,
     severe columns; a missing intensity prints '-')."""
     columns = ("light", "moderate", "severe")
     controllers = list(dict.fromkeys(c for rows in results.values() for c in rows))
@@ -162,7 +163,7 @@ def turbulence_table(results: Mapping[str, Mapping[str, Row]]) -> str:
 
 
 def check_turbulence(text: str, results: Mapping[str, Mapping[str, Row]]) -> list[str]:
-    """Every cell of the README's turbulence table that `results` does not give, one line
+    """Every cell of the published turbulence table that `results` does not give, one line
     each ('intensity / controller: published X, flown Y')."""
     published: dict[str, dict[str, str]] = {}
     lines = [s.strip() for s in text.splitlines()]

@@ -5,7 +5,7 @@
                  [--home LAT,LON,ALT] [--projection wgs84|px4|ardupilot|flat]
                  [--wind SPEC] [--duration S] [--gains FILE] [--gain SECTION.KEY=VALUE]
                  [--json FILE] [--plot DIR]
-                 [--markdown FILE] [--check-readme README.md]
+                 [--markdown FILE] [--check-readme docs/results.md]
 
 Each run flies one controller in-process against the emulator (0.01 s step, 160 s,
 Table II start) through the same flight loop the MAVLink companion uses. Scenarios:
@@ -16,8 +16,8 @@ in latitude / longitude (a TOML with [[waypoint]] tables, a QGroundControl .plan
 `QGC WPL 110` file: docs/missions.md) is localized about --home (default the emulator's,
 PX4 SITL's 47.397742, 8.545594, 488 m) with --projection, and stays in place: the
 vehicle flies from its start onto the first waypoint on an approach leg.
---markdown writes the tables in the README's form; --check-readme compares the flown
-figures with that README's tables and exits 1 listing each one that differs
+--markdown writes the tables in the published form; --check-readme compares the flown
+figures with that page's tables and exits 1 listing each one that differs
 (fwuav_tools/published.py).
 """
 
@@ -191,8 +191,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "mfpc.q_along=10")
     p.add_argument("--json", metavar="FILE", help="write the results as JSON (- for stdout)")
     p.add_argument("--plot", metavar="DIR", help="write PNG plots (needs matplotlib)")
-    p.add_argument("--markdown", metavar="FILE", help="write the tables in the README's form")
-    p.add_argument("--check-readme", metavar="README.md",
+    p.add_argument("--markdown", metavar="FILE", help="write the tables in the published form")
+    p.add_argument("--check-readme", metavar="FILE.md",
                    help="exit 1 unless the flown figures are that file's tables")
     p.add_argument("--seed", type=int, default=0, help="seed of the wind and the sensors")
     p.add_argument("--gps-noise", metavar="POS_M,VEL_MPS[,LATENCY_S]",

@@ -2,14 +2,14 @@
 
     python -m fwuav_tools.robustness [--intensity light|moderate|severe|all] [--seeds N]
                                [--controllers pid,...] [--duration S] [--gains FILE]
-                               [--json FILE] [--markdown FILE] [--check-readme README.md]
+                               [--json FILE] [--markdown FILE] [--check-readme docs/results.md]
 
 Flies the paper's circle from Table II in Dryden turbulence (sim_vehicle/wind.py), one
 flight per controller for each seed 1..N, and prints, per controller, the mean and the
 worst whole-run RMSE over the seeds, the mean RMSE after 20 s and the mean cross-track
 RMSE. One seed is one gust history, the same for every controller. Nothing here was
 tuned in turbulence: the gains are the ones the no-wind search froze. `--intensity all`
-flies the three intensities of the README's table; --markdown writes that table and
+flies the three intensities of the published table; --markdown writes that table and
 --check-readme exits 1 naming each of its cells that the run does not give
 (fwuav_tools/published.py).
 """
@@ -54,15 +54,15 @@ def study(controllers: list[str], intensity: str, seeds: int, duration_s: float,
 def main(argv: list[str] | None = None) -> int:
     p = ToolParser(prog="fwuav_tools.robustness", description=__doc__.splitlines()[0])
     p.add_argument("--intensity", choices=[*sorted(DRYDEN_SIGMAS), "all"], default="moderate",
-                   help="one intensity, or all three (the README's table)")
+                   help="one intensity, or all three (the published table)")
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--controllers", default=",".join(DEFAULT_CONTROLLERS))
     p.add_argument("--duration", type=float, default=160.0, metavar="S")
     p.add_argument("--gains", metavar="FILE",
                    help="gains TOML on top of companion/config/gains.toml")
     p.add_argument("--json", metavar="FILE", help="write the results as JSON (- for stdout)")
-    p.add_argument("--markdown", metavar="FILE", help="write the README's turbulence table")
-    p.add_argument("--check-readme", metavar="README.md",
+    p.add_argument("--markdown", metavar="FILE", help="write the published turbulence table")
+    p.add_argument("--check-readme", metavar="FILE.md",
                    help="exit 1 unless the flown figures are that file's turbulence table")
     args = p.parse_args(argv)
     try:
