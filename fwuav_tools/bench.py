@@ -96,13 +96,19 @@ def _print_table(results: dict[str, dict[str, object]]) -> None:
                 print(f"  {key:<24} {value}")
 
 
-def main(argv: list[str] | None = None) -> int:
-    sections = _sections()
+def build_parser(sections: dict[str, Section] | None = None) -> ToolParser:
+    sections = _sections() if sections is None else sections
     parser = ToolParser(prog="fw-bench", description=__doc__.splitlines()[0])
     parser.add_argument("--only", choices=sorted(sections), help="run one section")
     parser.add_argument("--json", metavar="FILE",
                         help="also write the figures as JSON (- for stdout)")
     parser.add_argument("--repeats", type=int, default=5, help="repeats per figure (median)")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    sections = _sections()
+    parser = build_parser(sections)
     args = parser.parse_args(argv)
     if args.repeats < 1:
         parser.error("--repeats must be >= 1")
