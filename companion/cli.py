@@ -61,6 +61,7 @@ from mavlink_bridge.cli_common import ToolParser
 from mavlink_bridge.errors import ConfigError, FwUavError, LinkError
 from mavlink_bridge.link import Link
 from mavlink_bridge.logs import add_logging_arguments, setup_logging
+from mavlink_bridge.signing_key import add_signing_argument, load_signing_key
 from mavlink_bridge.zenoh_config import add_zenoh_arguments, settings_from_args
 
 DEFAULT_CONNECT = f"udpin:0.0.0.0:{ids.OFFBOARD_UDP_PORT}"
@@ -158,6 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--list-controllers", action="store_true", help="print them and exit")
     p.add_argument("--no-zenoh", action="store_true",
                    help="do not republish telemetry on Zenoh (on by default)")
+    add_signing_argument(p)
     add_zenoh_arguments(p)
     add_logging_arguments(p)
     return p
@@ -267,10 +269,11 @@ def _prepare(args: argparse.Namespace) -> tuple[CompanionSession, Link, ZenohTel
     if args.attitude_gains is not None:
         attitude = AttitudeLoop(_flagged("--attitude-gains", load_attitude_gains,
                                          args.attitude_gains))
+    signing = load_signing_key(args.signing_key, logging.getLogger(PROG))
     try:
         link = Link.open(args.connect, source_system=args.sysid,
                          source_component=ids.MAV_COMP_ID_ONBOARD_COMPUTER,
-                         tlog_path=args.tlog)
+                         tlog_path=args.tlog, signing=signing)
     except ConfigError as exc:
         raise ConfigError(f"--connect {args.connect!r}: {exc}") from None
     except LinkError as exc:

@@ -510,8 +510,11 @@ class CompanionSession:
                 raise Interrupted("stopped while waiting for the autopilot's heartbeat")
             left = deadline - time.monotonic()
             if left <= 0:
+                refused = self.link.counters().bad_signature
+                why = (f" ({refused} frames refused for their signature: is --signing-key "
+                       "the vehicle's?)" if refused else "")
                 raise NoHeartbeat(f"no autopilot heartbeat on {', '.join(self.link.urls)} "
-                                  f"within {self.config.timeout_s:g} s")
+                                  f"within {self.config.timeout_s:g} s{why}")
             self._newest(min(left, _POLL_S))
         st = self.status
         self.target = Target(st.system_id, st.component_id)

@@ -11,6 +11,7 @@ sends its own HEARTBEAT as an onboard component, as a ground station would).
 from __future__ import annotations
 
 import argparse
+import logging
 import signal
 import sys
 import threading
@@ -22,6 +23,7 @@ from mavlink_bridge.cli_common import ToolParser
 from mavlink_bridge.errors import FwUavError
 from mavlink_bridge.link import Link
 from mavlink_bridge.relay import Relay
+from mavlink_bridge.signing_key import add_signing_argument, load_signing_key
 from mavlink_bridge.telemetry import TelemetryDecoder
 from mavlink_bridge.zenoh_config import add_zenoh_arguments, settings_from_args
 
@@ -40,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop after S seconds of wall time")
     p.add_argument("--timeout", type=float, default=10.0, metavar="S",
                    help="give up if no autopilot heartbeat arrives within S seconds")
+    add_signing_argument(p)
     add_zenoh_arguments(p)
     return p
 
@@ -102,7 +105,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not 1 <= args.sysid <= 255 or (args.vehicle is not None
                                           and not 1 <= args.vehicle <= 255):
             raise FwUavError("--sysid and --vehicle are MAVLink system ids (1..255)")
-        link = Link.open(args.connect, source_system=args.sysid,
+        signing = load_signing_key(args.signing_key, logging.getLogger("fw-relay"))
+        link = Link.open(args.connect, source_system=args.sysid, signing=signing,
                          source_component=ids.MAV_COMP_ID_ONBOARD_COMPUTER)
     except FwUavError as exc:
         print(f"fw-relay: error: {exc}", file=sys.stderr)

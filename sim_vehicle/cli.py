@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import logging
 import math
 import signal
 import sys
@@ -28,6 +29,7 @@ import time
 from mavlink_bridge.cli_common import ToolParser, json_output
 from mavlink_bridge.errors import ConfigError, FwUavError
 from mavlink_bridge.logs import setup_logging
+from mavlink_bridge.signing_key import add_signing_argument, load_signing_key
 from mavlink_bridge.telemetry import GeoOrigin
 from mavlink_bridge.transport import SERIAL_TX_BUFFER_BYTES, parse_url
 from sim_vehicle.firmware import FirmwareBase
@@ -108,6 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a firmware parameter at start, e.g. COM_OF_LOSS_T=2 (repeatable)")
     m.add_argument("--tlog", metavar="FILE", help="record both directions to a .tlog")
+    add_signing_argument(m)
     m.add_argument("--json", metavar="FILE",
                    help="write the run's summary as JSON when it stops (- for stdout)")
     return p
@@ -235,9 +238,11 @@ def _serve(args: argparse.Namespace, params: AirframeParams, wind: WindModel,
     if not 280 <= args.serial_buffer <= 1 << 20:
         raise ConfigError(f"--serial-buffer: must be in 280..{1 << 20} bytes "
                           f"(a frame is up to 280), got {args.serial_buffer}")
+    signing = load_signing_key(args.signing_key, logging.getLogger("fw-sim"))
     endpoint = VehicleEndpoint.open(firmware, urls, system_id=sysid, origin=origin,
                                     tlog_path=args.tlog, link_delay_s=delay,
-                                    serial_tx_buffer_bytes=args.serial_buffer)
+                                    serial_tx_buffer_bytes=args.serial_buffer,
+                                    signing=signing)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

@@ -39,7 +39,7 @@ from mavlink_bridge import ids, setpoints, telemetry
 from mavlink_bridge.commands import command_ack
 from mavlink_bridge.delay import DelayLine
 from mavlink_bridge.errors import ConfigError
-from mavlink_bridge.identity import server_urls
+from mavlink_bridge.identity import SigningSpec, server_urls
 from mavlink_bridge.link import Link
 from mavlink_bridge.logs import severity_level, severity_name
 from mavlink_bridge.messages import Message
@@ -110,6 +110,9 @@ class RunSummary:
     link_received: int
     serial_tx_dropped: int | None = None
     """Frames the serial endpoints' transmit buffers dropped; None without one."""
+    bad_signature: int | None = None
+    """Frames refused for their MAVLink 2 signature (unsigned, wrong key, replayed);
+    None without signing."""
 
     def line(self) -> str:
         ratio = self.sim_s / self.wall_s if self.wall_s > 0 else math.inf
@@ -123,6 +126,8 @@ class RunSummary:
             f"link sent {self.link_sent} received {self.link_received}"
             + ("" if self.serial_tx_dropped is None
                else f"; serial tx dropped {self.serial_tx_dropped}")
+            + ("" if self.bad_signature is None
+               else f"; refused for their signature {self.bad_signature}")
         )
 
 
@@ -136,6 +141,7 @@ class VehicleEndpoint:
         self.firmware, self.link, self.origin = firmware, link, origin
         self.receive_delay_s = receive_delay_s
         """Wall seconds a received message waits before it is handled (--link-delay)."""
+        self._signed = False
         self._held: collections.deque[Message] = collections.deque()
         self._speedup = 1.0
         self._clock: tuple[float, float] | None = None  # (perf_counter, vehicle s) at send
@@ -180,6 +186,7 @@ class VehicleEndpoint:
         origin: GeoOrigin = PX4_SITL_HOME, tlog_path: str | None = None,
         link_delay_s: tuple[float, float] = (0.0, 0.0),
         serial_tx_buffer_bytes: int = SERIAL_TX_BUFFER_BYTES,
+        signing: SigningSpec | None = None,
     ) -> VehicleEndpoint:
         """Open the link (LinkError naming a URL that cannot be opened) and serve it.
 
@@ -188,9 +195,11 @@ class VehicleEndpoint:
         link = Link.open_server(
             list(urls), source_system=system_id, source_component=ids.MAV_COMP_ID_AUTOPILOT1,
             heartbeat=firmware.heartbeat(), tlog_path=tlog_path, send_delay_s=link_delay_s[0],
-            serial_tx_buffer_bytes=serial_tx_buffer_bytes,
+            serial_tx_buffer_bytes=serial_tx_buffer_bytes, signing=signing,
         )  # fmt: skip
-        return cls(firmware, link, origin=origin, receive_delay_s=link_delay_s[1])
+        endpoint = cls(firmware, link, origin=origin, receive_delay_s=link_delay_s[1])
+        endpoint._signed = signing is not None
+        return endpoint
 
     def close(self) -> None:
         self.link.set_responder("TIMESYNC", None)
@@ -443,6 +452,7 @@ class VehicleEndpoint:
             offboard_losses=c.offboard_losses, commands=self.commands_handled,
             commands_unsupported=self.commands.unsupported, link_sent=link.sent,
             link_received=link.received,
+            bad_signature=link.bad_signature if self._signed else None,
             serial_tx_dropped=(link.tx_dropped if any(self.link.capacities_Bps())
                                else None),
         )  # fmt: skip
