@@ -20,6 +20,7 @@ Exit status:
   5  control taken away: the vehicle left the companion's mode by someone else's action
   6  diverged: the tracking error passed 500 m (handed back)
   7  flown, but the hand-back mode was not accepted
+  8  left the --fence (handed back)
   (--dry-run: 0 when every check passed and the run went to the end, 4 when a check
   would have refused, 3 when the telemetry was lost)
   130 stopped before control
@@ -40,7 +41,7 @@ from typing import TypeVar
 from companion.attitude_loop import AttitudeLoop, load_attitude_gains
 from companion.controllers.base import Controller, controller_names, make_controller
 from companion.controllers.gains import load_gains
-from companion.engage import EngageLimits
+from companion.engage import EngageLimits, Fence
 from companion.identify import StepTest, identification_path
 from companion.mavlink_session import (
     SETPOINT_MODES,
@@ -66,7 +67,7 @@ from mavlink_bridge.zenoh_config import add_zenoh_arguments, settings_from_args
 
 DEFAULT_CONNECT = f"udpin:0.0.0.0:{ids.OFFBOARD_UDP_PORT}"
 EXIT_OK, EXIT_USAGE, EXIT_NO_VEHICLE, EXIT_REFUSED, EXIT_TAKEN_AWAY = 0, 2, 3, 4, 5
-EXIT_DIVERGED, EXIT_HANDBACK_REFUSED, EXIT_INTERRUPTED = 6, 7, 130
+EXIT_DIVERGED, EXIT_HANDBACK_REFUSED, EXIT_FENCE, EXIT_INTERRUPTED = 6, 7, 8, 130
 PROG = "fw-companion"
 DEFAULT_CONTROLLER = "mfpc-l1"
 DEFAULT_TRAJECTORY = "circle"
@@ -130,6 +131,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-sample-age", type=_positive, default=0.5, metavar="S",
                    help="do not fly on a position sample older than S vehicle seconds "
                         "(TIMESYNC; default 0.5)")
+    p.add_argument("--fence", metavar="RADIUS_M[,ALT_MIN_M,ALT_MAX_M]",
+                   help="the companion's own envelope: leaving RADIUS_M about where control "
+                        "started, or the altitude band above home, ends the flight and "
+                        "hands back (exit 8)")
     p.add_argument("--min-altitude", type=float, default=10.0, metavar="M",
                    help="refuse to engage below this altitude above home (default 10)")
     p.add_argument("--min-airspeed", type=float, default=10.0, metavar="M/S",
@@ -215,7 +220,9 @@ def _flight_plan(args: argparse.Namespace) -> tuple[Controller, SegmentPath, Ses
               "handback_mode": args.handback_mode, "limits": limits,
               "timeout_s": args.timeout, "status_line": sys.stderr.isatty(),
               "dry_run": args.dry_run, "stream_requests": not args.no_stream_requests,
-              "strict_rate": args.strict_rate, "max_sample_age_s": args.max_sample_age}
+              "strict_rate": args.strict_rate, "max_sample_age_s": args.max_sample_age,
+              "fence": None if args.fence is None else _flagged("--fence", Fence.parse,
+                                                                args.fence)}
     if args.rate is not None:
         config["telemetry_rate_hz"] = args.rate
     if args.identify:
@@ -306,6 +313,8 @@ def _exit_status(outcome: SessionOutcome) -> int:
         return EXIT_NO_VEHICLE
     if outcome.end_reason == "diverged":
         return EXIT_DIVERGED
+    if outcome.end_reason == "fence":
+        return EXIT_FENCE
     return EXIT_OK if outcome.clean else EXIT_HANDBACK_REFUSED
 
 

@@ -111,3 +111,43 @@ class Takeover:
     def as_dict(self) -> dict[str, object]:
         return {"mode": self.mode, "vehicle_time_s": self.vehicle_time_s, "by": self.by,
                 "statustext": list(self.statustext)}
+
+
+@dataclass(frozen=True, slots=True)
+class Fence:
+    """The companion's own envelope (--fence): a horizontal radius about the anchor (where
+    control started) and an altitude band above home; leaving it ends the flight."""
+
+    radius_m: float
+    altitude_min_m: float = -math.inf
+    altitude_max_m: float = math.inf
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.radius_m) and self.radius_m > 0.0):
+            raise ConfigError(f"--fence: radius {self.radius_m!r} m must be > 0")
+        if not self.altitude_min_m < self.altitude_max_m:
+            raise ConfigError(f"--fence: altitude band [{self.altitude_min_m:g}, "
+                              f"{self.altitude_max_m:g}] m is empty")
+
+    @staticmethod
+    def parse(text: str) -> Fence:
+        """RADIUS_M[,ALT_MIN_M,ALT_MAX_M] (ConfigError naming --fence)."""
+        parts = text.split(",")
+        try:
+            values = [float(v) for v in parts]
+        except ValueError:
+            values = []
+        if len(values) not in (1, 3) or not all(math.isfinite(v) for v in values):
+            raise ConfigError(f"--fence {text!r}: expected RADIUS_M[,ALT_MIN_M,ALT_MAX_M]")
+        return Fence(*values)
+
+    def breach(self, state: VehicleState, anchor_ne: tuple[float, float]) -> str:
+        """How the state is outside the fence ('' when inside)."""
+        d = math.hypot(state.north_m - anchor_ne[0], state.east_m - anchor_ne[1])
+        if d > self.radius_m:
+            return f"{d:.1f} m from where control started (fence {self.radius_m:g} m)"
+        alt = state.altitude_m
+        if not self.altitude_min_m <= alt <= self.altitude_max_m:
+            return (f"altitude {alt:.1f} m outside the fence's [{self.altitude_min_m:g}, "
+                    f"{self.altitude_max_m:g}] m")
+        return ""

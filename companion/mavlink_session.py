@@ -57,7 +57,14 @@ from dataclasses import dataclass, field
 
 from companion.attitude_loop import AttitudeLoop
 from companion.controllers.base import Controller
-from companion.engage import ControlTaken, EngageLimits, EngageRefused, Takeover, pre_engage_problem
+from companion.engage import (
+    ControlTaken,
+    EngageLimits,
+    EngageRefused,
+    Fence,
+    Takeover,
+    pre_engage_problem,
+)
 from companion.flight_loop import DIVERGED_M, FlightLoop, FlightResult, TrackingSample, result_of
 from companion.missions import GeoTrajectory, resolve_trajectory
 from companion.session_support import Background, StatusLine, StatusTexts, Tally
@@ -117,7 +124,7 @@ HOLD_RATE_HZ = 20.0
 TAKEOVER_GRACE_S = 0.5
 """Wall seconds after the mode ACK within which a heartbeat in the old mode may still be
 one packed before the change."""
-COMPANION_ENDED = ("duration", "stopped", "diverged")
+COMPANION_ENDED = ("duration", "stopped", "diverged", "fence")
 """End reasons of flights the companion ended itself: only those are handed back."""
 MODE_COMMANDS = (ids.MAV_CMD_DO_SET_MODE, ids.MAV_CMD_NAV_RETURN_TO_LAUNCH)
 GUIDED_COMMANDS = (ids.MAV_CMD_GUIDED_CHANGE_SPEED, ids.MAV_CMD_GUIDED_CHANGE_ALTITUDE,
@@ -193,6 +200,8 @@ class SessionConfig:
     on: counted as stale (and missed)."""
     timesync_period_s: float = 0.5
     """Wall seconds between two TIMESYNC requests."""
+    fence: Fence | None = None
+    """The companion's own envelope: leaving it ends the flight (handed back)."""
 
     def __post_init__(self) -> None:
         if self.autopilot not in AUTOPILOT_CHOICES:
@@ -268,6 +277,8 @@ class SessionOutcome:
     """TIMESYNC: offset, round trip, rate, sample age median and p99 (our seconds)."""
     stale_samples: int = 0
     """Position samples older than max_sample_age_s, not flown on."""
+    fence_breach: str = ""
+    """How the flight left the --fence ('' when it did not)."""
 
     @property
     def clean(self) -> bool:
@@ -313,6 +324,8 @@ class CompanionSession:
         self._link_logged: set[str] = set()
         self._link_base: LinkCounters | None = None
         self._would_refuse = ""
+        self._anchor_ne = (0.0, 0.0)
+        self.fence_breach = ""
         self._origin_msg: Message | None = None
         self._dry_time_s = math.nan
         self.dry_run_sent = 0
@@ -716,6 +729,7 @@ class CompanionSession:
         assert writer is not None and self.profile is not None
         path = self.path.anchored(anchor.north_m, anchor.east_m, anchor.course_rad,
                                   anchor.time_s)
+        self._anchor_ne = (anchor.north_m, anchor.east_m)
         # a dry run's vehicle does not follow: its error grows without bound
         diverged_m = math.inf if cfg.dry_run else cfg.diverged_m
         loop = self.loop = FlightLoop(self.controller, path, diverged_m=diverged_m)
@@ -773,7 +787,8 @@ class CompanionSession:
             takeover=self.takeover, guided_commands=getattr(writer, "sent", 0),
             dry_run=cfg.dry_run, would_refuse=self._would_refuse,
             control_rate_hz=self._rate_hz, bandwidth=self.bandwidth,
-            timesync=self.sync.summary(), stale_samples=self.stale_samples)
+            timesync=self.sync.summary(), stale_samples=self.stale_samples,
+            fence_breach=self.fence_breach)
 
     def _fly_samples(self, loop: FlightLoop, anchor: VehicleState, tally: Tally,
                      status: StatusLine, end_s: float) -> str:
@@ -814,6 +829,13 @@ class CompanionSession:
         """Why the flight must end before this sample is flown ('' to go on)."""
         if self._stop.is_set():
             return "stopped"
+        fence = self.config.fence
+        if fence is not None and not self.config.dry_run:
+            breach = fence.breach(state, self._anchor_ne)
+            if breach:
+                self.fence_breach = f"{breach} at {state.time_s:.2f} s"
+                log.warning("fence: %s; ending the flight", self.fence_breach)
+                return "fence"
         if loop.diverged:
             return "diverged"
         status, control = self.status, self.profile.control_mode  # type: ignore[union-attr]

@@ -28,7 +28,8 @@ none), control_rate_hz (the rate flown: lower than asked on a serial link too sl
 it), bandwidth (the link budget's line, serial links), timesync (offset_s, rtt_min_s,
 rtt_median_s, rate, exchanges, age_median_s and age_p99_s of the position samples, in
 our wall seconds: times `rate` for vehicle seconds), stale_samples (older than
---max-sample-age by TIMESYNC: not flown on).
+--max-sample-age by TIMESYNC: not flown on), fence_breach (how the flight left the
+--fence, '' when it did not).
 """
 
 from __future__ import annotations
@@ -97,6 +98,7 @@ class FlightReport:
     bandwidth: str = ""
     timesync: dict[str, float] | None = None
     stale_samples: int = 0
+    fence_breach: str = ""
     identified: dict[str, float] | None = None
     """--identify: the fitted lags (tau_airspeed_s, tau_course_s)."""
 
@@ -162,7 +164,7 @@ def build_report(outcome: SessionOutcome, controller: str, trajectory: str,
         guided_commands=outcome.guided_commands, dry_run=outcome.dry_run,
         would_refuse=outcome.would_refuse, control_rate_hz=outcome.control_rate_hz,
         bandwidth=outcome.bandwidth, timesync=dict(outcome.timesync),
-        stale_samples=outcome.stale_samples,
+        stale_samples=outcome.stale_samples, fence_breach=outcome.fence_breach,
         identified=None if identified is None else {
             "tau_airspeed_s": identified.tau_airspeed_s,
             "tau_course_s": identified.tau_course_s})

@@ -241,6 +241,8 @@ def test_bad_connection_string_exits_2_naming_it() -> None:
     (["--autopilot", "px4", "--from-modes", "OFFBOARD"], "the companion's own mode"),
     (["--autopilot", "ardupilot", "--handback-mode", "AUTO_LOITER"], "ArduPlane mode"),
     (["--autopilot", "chibios"], "--autopilot"),
+    (["--fence", "0"], "--fence: radius 0.0 m must be > 0"),
+    (["--fence", "10,5"], "--fence "),
     (["--duration", "-1"], "--duration"),
     (["--timeout", "nan"], "--timeout"),
     (["--sysid", "300"], "--sysid"),
@@ -326,3 +328,19 @@ def test_the_log_in_a_file_tells_every_phase_and_the_vehicles_statustext(
                   "WARNING fw-companion: vehicle [WARNING]: setpoint rejected: test 1"):
         assert any(phase in line for line in lines), (phase, text)
     assert "position RMSE" in text  # the summary on stdout, after the log
+
+
+@pytest.mark.parametrize(("fence", "needle"), [
+    ("50", "m from where control started (fence 50 m)"),
+    ("1000,130,200", "altitude 120.0 m outside the fence's [130, 200] m"),
+])
+def test_leaving_the_fence_ends_the_flight_and_hands_back_exit_8(
+        autopilot, tmp_path, fence: str, needle: str) -> None:
+    ap, port = autopilot
+    rc, rep, err = _fly(port, tmp_path, "--duration", "60", "--fence", fence)
+    assert rc == cli.EXIT_FENCE == 8, err
+    assert rep["end_reason"] == "fence" and needle in rep["fence_breach"], rep["fence_breach"]
+    assert rep["handback"] == "ACCEPTED" and ap.record.mode_requests[-1] == "AUTO_LOITER"
+    if fence == "50":  # the circle leaves 50 m of its start after 2-3 s at 28 m/s
+        assert 1.5 < rep["sim_s"] < 4.0, rep["sim_s"]
+    assert any("fence: " in line for line in log_lines(err))
