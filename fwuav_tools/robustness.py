@@ -25,7 +25,7 @@ from companion.controllers.gains import load_gains
 from companion.trajectories import load_trajectory
 from fwuav_tools.published import check_turbulence, read_readme, report_check, turbulence_table
 from fwuav_tools.reproduce import DEFAULT_CONTROLLERS, check_duration, fly, parse_controllers
-from mavlink_bridge.cli_common import ToolParser, json_output
+from mavlink_bridge.cli_common import Progress, ToolParser, json_output
 from mavlink_bridge.errors import FwUavError
 from sim_vehicle.wind import DRYDEN_SIGMAS
 
@@ -36,10 +36,14 @@ def study(controllers: list[str], intensity: str, seeds: int, duration_s: float,
           gains_file: str | None = None) -> dict[str, dict[str, float]]:
     """Per controller: mean/worst RMSE, mean settled and cross-track RMSE over seeds."""
     out: dict[str, dict[str, float]] = {}
+    progress = Progress("fwuav_tools.robustness", len(controllers) * seeds)
     for name in controllers:
         gains = load_gains(gains_file, controller=name, flight=controllers)
-        runs = [fly(name, load_trajectory("circle"), f"dryden:{intensity},{seed}",
-                    duration_s, gains).result for seed in range(1, seeds + 1)]
+        runs = []
+        for seed in range(1, seeds + 1):
+            runs.append(fly(name, load_trajectory("circle"), f"dryden:{intensity},{seed}",
+                            duration_s, gains).result)
+            progress.step(f"{intensity} {name} seed {seed}")
         out[name] = {
             "rmse_m_mean": statistics.mean(r.rmse_m for r in runs),
             "rmse_m_worst": max(r.rmse_m for r in runs),
@@ -48,6 +52,7 @@ def study(controllers: list[str], intensity: str, seeds: int, duration_s: float,
             "diverged": sum(r.diverged for r in runs),
             "seeds": seeds,
         }
+    progress.close()
     return out
 
 

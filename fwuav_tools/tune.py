@@ -32,7 +32,7 @@ import pathlib
 import random
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -46,7 +46,7 @@ from companion.controllers.gains import (
 from companion.flight_loop import FlightLoop, fly_in_process
 from companion.trajectories import load_trajectory
 from fwuav_tools.reproduce import fly
-from mavlink_bridge.cli_common import ToolParser
+from mavlink_bridge.cli_common import Progress, ToolParser
 from mavlink_bridge.errors import ConfigError
 from mavlink_bridge.vocabulary import VehicleState
 from sim_vehicle.vehicle import TABLE_II, SimVehicle
@@ -271,6 +271,10 @@ def main(argv: list[str] | None = None) -> int:
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         futures = [pool.submit(search, n, resolve_shared(base, n), args.budget, args.seed,
                                args.wind, args.sweep) for n in names]
+        progress = Progress("fwuav_tools.tune", len(futures))
+        for future in as_completed(futures):
+            progress.step(f"{future.result().controller} searched")
+        progress.close()
         outcomes = [f.result() for f in futures]
     for o in outcomes:
         print(f"{o.controller:<8} J {o.start_j:.4f} -> {o.best_j:.4f} in {o.evaluations} "

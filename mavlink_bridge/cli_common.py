@@ -64,3 +64,25 @@ def json_output(path: str) -> Iterator[TextIO]:
         return
     with open(path, "w", encoding="utf-8") as stream:
         yield stream
+
+
+class Progress:
+    """A progress line on stderr, refreshed in place, only when stderr is a terminal (a
+    log file or a pipe gets nothing): `prog: label done/total`."""
+
+    def __init__(self, prog: str, total: int, stream: TextIO | None = None) -> None:
+        self.prog, self.total, self.done = prog, total, 0
+        self._err = stream if stream is not None else sys.stderr
+        self.enabled = self._err.isatty()
+
+    def step(self, label: str) -> None:
+        """One more unit done (label: what it was)."""
+        self.done += 1
+        if self.enabled:
+            self._err.write(f"\r{self.prog}: {label} {self.done}/{self.total}   ")
+            self._err.flush()
+
+    def close(self) -> None:
+        if self.enabled and self.done:
+            self._err.write("\r" + " " * 72 + "\r")
+            self._err.flush()

@@ -82,3 +82,29 @@ def test_fw_companion_help_lists_the_exit_statuses() -> None:
     for code, word in ((0, "flown"), (2, "bad option"), (3, "no vehicle"), (4, "refused"),
                        (5, "control taken away"), (6, "diverged"), (7, "flown, but the hand-back")):
         assert re.search(rf"\b{code} {word}", text), (code, word)
+
+
+class _Stream:
+    def __init__(self, tty: bool) -> None:
+        self.tty, self.text = tty, ""
+
+    def isatty(self) -> bool:
+        return self.tty
+
+    def write(self, text: str) -> None:
+        self.text += text
+
+    def flush(self) -> None:
+        pass
+
+
+def test_progress_lines_only_on_a_terminal() -> None:
+    from mavlink_bridge.cli_common import Progress
+
+    for tty in (True, False):
+        stream = _Stream(tty)
+        progress = Progress("fw-x", 3, stream)  # type: ignore[arg-type]
+        for label in ("a", "b", "c"):
+            progress.step(label)
+        progress.close()
+        assert ("\rfw-x: c 3/3" in stream.text) is tty and (stream.text == "") is not tty
