@@ -170,6 +170,10 @@ def summarise(run_dir: pathlib.Path, args: argparse.Namespace) -> int:
             status = 1
             continue
         r = json.loads(path.read_text())
+        if r["end_reason"] != "duration" or r["handback"] != "ACCEPTED":
+            print(f"  vehicle {sysid}: ended early: {r['end_reason']}, hand-back "
+                  f"{r['handback']}")
+            status = 1
         print(f"  vehicle {sysid} ({r['autopilot']}, {r['setpoint']} setpoints): RMSE "
               f"{r['rmse_m']:.4f} m{beside}, after 20 s "
               f"{r['rmse_settled_m']:.4f} m, cross-track {r['xtrack_rmse_m']:.4f} m, max "
