@@ -284,12 +284,13 @@ class FaultLink:
         if addr is None:
             d.counts["undeliverable"] += 1
             return
-        try:
+        before, d.last_sent = d.last_sent, time.monotonic()  # set first: a signal handler
+        try:  # may run right after the send, before the next line
             sock.sendto(data, addr)
             d.counts["sent"] += 1
-            d.last_sent = time.monotonic()
         except OSError:  # nobody listens there (yet), or the buffer is full
             d.counts["undeliverable"] += 1
+            d.last_sent = before
 
     def close(self) -> None:
         for s in (self.listen_sock, self.forward_sock):
