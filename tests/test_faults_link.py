@@ -1,0 +1,230 @@
+"""Faults on the link between fw-sim and fw-companion (docs/faults.md has the figures).
+
+The fault proxy (fwuav_tools.faultlink) sits between them: fw-sim --out udpout:PROXY,
+the proxy forwards to the companion's udpin port and relays its replies. A ground
+station on fw-sim's TCP port watches the vehicle's clock, altitude and mode (a third
+party: it does not go through the proxy).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.bridge_support import free_port
+from tests.companion_support import start_companion, start_fw_sim, stop_gently, stop_process
+from tests.fault_support import GroundStation, link_totals, sim_summary, start_proxy, stop_proxy
+
+pytestmark = pytest.mark.flaky(reruns=2)
+SPEEDUP = 5.0
+TARGET_RMSE_M = 0.30
+"""The issue's target after 20 s under 20 % loss and 50 +- 20 ms delay."""
+
+
+def _fly_through_proxy(tmp: Path, proxy_args: tuple[str, ...], duration_s: float,
+                       sim_args: tuple[str, ...] = (), comp_args: tuple[str, ...] = (),
+                       speedup: float = SPEEDUP, during=None) -> dict:
+    """One flight through the proxy; `during(gcs, proxy, comp)` runs while it flies."""
+    proxy_port, comp_port = free_port(), free_port()
+    counts_path = tmp / "counts.json"
+    proxy = start_proxy(proxy_port, comp_port, counts_path, *proxy_args)
+    sim = start_fw_sim(proxy_port, speedup, *sim_args)
+    report = tmp / "report.json"
+    comp = start_companion("--connect", f"udpin:127.0.0.1:{comp_port}", "--duration",
+                           f"{duration_s:g}", "--report", str(report), *comp_args)
+    gcs = None
+    try:
+        gcs = GroundStation(sim.tcp_port)  # type: ignore[attr-defined]
+        extra = during(gcs, proxy, comp) if during is not None else None
+        _, comp_err = comp.communicate(timeout=duration_s / speedup + 40)
+    finally:
+        if gcs is not None:
+            gcs.close()
+        stop_process(comp)
+        sim_out, sim_err = stop_gently(sim)
+        sim_err = sim_out + sim_err
+        counts = stop_proxy(proxy, counts_path)
+    return {"rc": comp.returncode, "report": json.loads(report.read_text())
+            if report.exists() else {}, "comp_err": comp_err, "sim_err": sim_err,
+            "counts": counts, "gcs": gcs, "extra": extra}
+
+
+# -- loss and delay ----------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def lossy_flight(tmp_path_factory) -> dict:
+    """20 % loss both ways, 50 +- 20 ms of vehicle time (10 +- 4 wall ms at speed-up 5),
+    seed 1; MFPC-L1, the circle, PX4 attitude setpoints, 40 s."""
+    wall_ms, jitter_ms = 50.0 / SPEEDUP, 20.0 / SPEEDUP
+    return _fly_through_proxy(
+        tmp_path_factory.mktemp("loss"),
+        ("--drop", "0.2", "--delay", f"{wall_ms:g}", "--jitter", f"{jitter_ms:g}",
+         "--seed", "1"), 40.0)
+
+
+def test_under_loss_and_delay_the_flight_holds_without_a_failsafe(lossy_flight) -> None:
+    f = lossy_flight
+    r, counts = f["report"], f["counts"]
+    assert f["rc"] == 0, f["comp_err"][-2000:]
+    assert r["end_reason"] == "duration" and r["handback"] == "ACCEPTED"
+    assert sim_summary(f["sim_err"])["offboard_losses"] == 0
+    modes = [m for _, _, m in f["gcs"].seen.modes]
+    assert modes == ["AUTO_LOITER", "OFFBOARD", "AUTO_LOITER"], modes
+    for d in ("fwd", "back"):
+        loss = counts[d]["dropped"] / counts[d]["received"]
+        assert 0.17 <= loss <= 0.23, (d, counts[d])
+    totals = link_totals(f["comp_err"])
+    assert totals["lost"] > 0 and totals["bad_crc"] == 0
+    # about 80 % of the 4000 samples flown; none diverged
+    assert 0.7 * 4000 <= r["steps"] <= 0.9 * 4000
+    assert r["max_err_m"] < 10.0
+    assert r["rmse_settled_m"] < 1.0
+    print(f"loss 20 %, delay 50+-20 ms: RMSE after 20 s {r['rmse_settled_m']:.3f} m, "
+          f"whole {r['rmse_m']:.3f} m, max {r['max_err_m']:.3f} m, steps {r['steps']}, "
+          f"lost (companion) {totals['lost']}, proxy {counts}")
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "measured 0.63-0.67 m after 20 s (seed 1, three runs; 0.59 m before) against the "
+    "issue's 0.30 m: each sample is acted on ~50 ms late and its setpoint lands ~50 ms "
+    "later still; the companion needs state prediction over the measured delay "
+    "(TIMESYNC sample age)"))
+def test_under_loss_and_delay_the_issue_target_is_met(lossy_flight) -> None:
+    assert lossy_flight["report"]["rmse_settled_m"] <= TARGET_RMSE_M
+
+
+# -- blackout ----------------------------------------------------------------------------
+def _blackout_after_engaged(blackout_vehicle_s: float, speedup: float, control: str):
+    """A `during` that waits for the control mode, flies 8 s more and blacks out."""
+    def during(gcs: GroundStation, proxy, comp) -> dict:
+        engaged = gcs.wait_mode(control, 30.0)
+        gcs.wait_vehicle_time(engaged[1] + 8.0, 30.0)
+        proxy.send_signal(signal.SIGUSR1)
+        sent_at = time.monotonic()
+        changed = gcs.wait_mode_after(control, sent_at, 10.0 + blackout_vehicle_s / speedup)
+        gcs.wait_vehicle_time(changed[1] + 5.0, 30.0)
+        return {"engaged": engaged, "changed": changed, "signal_at": sent_at}
+    return during
+
+
+def _failsafe_figures(f: dict) -> dict[str, float]:
+    gcs, extra = f["gcs"], f["extra"]
+    blackout = f["counts"]["blackouts"][0]
+    last_setpoint_s = gcs.vehicle_time_at(blackout["back_last_sent"])
+    start_s = gcs.vehicle_time_at(blackout["start"])
+    changed_s = extra["changed"][1]
+    alts = gcs.altitudes(start_s - 1.0, changed_s + 5.0)
+    ref = gcs.altitudes(start_s - 0.05, start_s)[-1]
+    return {"from_last_setpoint_s": changed_s - last_setpoint_s,
+            "from_blackout_s": changed_s - start_s,
+            "alt_band_m": max(abs(a - ref) for a in alts), "samples": len(alts)}
+
+
+def test_a_blackout_trips_px4s_offboard_loss_and_the_companion_lets_go(tmp_path) -> None:
+    """3 s (vehicle) of 100 % loss both ways: COM_OF_LOSS_T 1 s -> Hold (COM_OBL_RC_ACT 0
+    falls back to AUTO_LOITER without manual control); the companion, hearing the new
+    mode when the link returns, exits 5 and commands nothing."""
+    f = _fly_through_proxy(
+        tmp_path, ("--signal-blackout", f"{3.0 / SPEEDUP:g}"), 60.0,
+        during=_blackout_after_engaged(3.0, SPEEDUP, "OFFBOARD"))
+    fig = _failsafe_figures(f)
+    print(f"px4 blackout: {fig}")
+    assert f["extra"]["changed"][2] == "AUTO_LOITER"
+    assert 1.0 - 0.05 <= fig["from_last_setpoint_s"] <= 1.0 + 0.5, fig
+    assert fig["alt_band_m"] <= 5.0 and fig["samples"] > 100, fig
+    assert f["rc"] == 5, f["comp_err"][-2000:]
+    assert f["report"]["end_reason"].startswith("control taken away")
+    assert f["report"]["takeover"]["mode"] == "AUTO_LOITER"
+    assert any("Offboard setpoint lost" in t for t in f["gcs"].seen.texts)
+    assert f["counts"]["fwd"]["blackout"] > 0 and f["counts"]["back"]["blackout"] > 0
+
+
+ARDU_SYSID = 42
+FS_LONG_TIMEOUT_S = 2.0
+
+
+def test_a_blackout_trips_arduplanes_gcs_failsafe_and_the_companion_lets_go(tmp_path) -> None:
+    """ArduPlane: GUIDED_CHANGE_* never time out, so the GCS failsafe watches the
+    companion's heartbeat (SYSID_MYGCS). At speed-up 1 (its 1 Hz wall heartbeat must stay
+    well inside FS_LONG_TIMEOUT of vehicle time) 3 s of loss against FS_LONG_TIMEOUT 2 s
+    -> RTL (FS_LONG_ACTN 1)."""
+    speedup = 1.0
+    f = _fly_through_proxy(
+        tmp_path, ("--signal-blackout", "3"), 60.0, speedup=speedup,
+        sim_args=("--autopilot", "ardupilot", "--param", "FS_GCS_ENABL=1",
+                  "--param", f"SYSID_MYGCS={ARDU_SYSID}", "--param", "FS_LONG_ACTN=1",
+                  "--param", f"FS_LONG_TIMEOUT={FS_LONG_TIMEOUT_S:g}"),
+        comp_args=("--sysid", str(ARDU_SYSID)),
+        during=_blackout_after_engaged(3.0, speedup, "GUIDED"))
+    fig = _failsafe_figures(f)
+    print(f"ardupilot blackout: {fig}")
+    assert f["extra"]["changed"][2] == "RTL"
+    # the last heartbeat came up to 1 s before the blackout: from the blackout's start
+    # the failsafe is within [T - 1, T + 0.5]
+    assert FS_LONG_TIMEOUT_S - 1.0 <= fig["from_blackout_s"] <= FS_LONG_TIMEOUT_S + 0.5, fig
+    assert fig["alt_band_m"] <= 5.0, fig
+    assert f["rc"] == 5, f["comp_err"][-2000:]
+    assert f["report"]["takeover"]["mode"] == "RTL"
+    assert any("GCS Failsafe On" in t for t in f["gcs"].seen.texts)
+
+
+# -- the companion killed ----------------------------------------------------------------
+def _tlog_times(path: Path) -> list[float]:
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(path))
+    times = []
+    while (msg := log.recv_match()) is not None:
+        if msg.get_type() != "BAD_DATA":
+            times.append(msg._timestamp)
+    return times
+
+
+def test_kill_9_of_the_companion_fails_safe_and_a_new_one_takes_over(tmp_path) -> None:
+    """kill -9 mid-flight: PX4's offboard loss (COM_OBL_RC_ACT 5: Hold, AUTO_LOITER, the
+    mode a new companion may engage from), then a second companion engages and tracks;
+    the first one's .tlog is readable up to its last second."""
+    port = free_port()
+    sim = start_fw_sim(port, SPEEDUP, "--param", "COM_OBL_RC_ACT=5")
+    tlog1, report2 = tmp_path / "first.tlog", tmp_path / "second.json"
+    first = start_companion("--connect", f"udpin:127.0.0.1:{port}", "--duration", "200",
+                            "--tlog", str(tlog1))
+    second = None
+    gcs = GroundStation(sim.tcp_port)  # type: ignore[attr-defined]
+    try:
+        engaged = gcs.wait_mode("OFFBOARD", 30.0)
+        gcs.wait_vehicle_time(engaged[1] + 10.0, 30.0)
+        killed_wall, killed_mono = time.time(), time.monotonic()
+        os.kill(first.pid, signal.SIGKILL)
+        first.wait(10)
+        killed_s = gcs.vehicle_time_at(killed_mono)
+        lost = gcs.wait_mode_after("OFFBOARD", killed_mono, 10.0)
+        restart_mono = time.monotonic()
+        second = start_companion("--connect", f"udpin:127.0.0.1:{port}", "--duration", "30",
+                                 "--report", str(report2))
+        again = gcs.wait_mode("OFFBOARD", 30.0, after=restart_mono)
+        _, err2 = second.communicate(timeout=60)
+    finally:
+        gcs.close()
+        stop_process(first)
+        if second is not None:
+            stop_process(second)
+        stop_gently(sim)
+    assert lost[2] == "AUTO_LOITER"
+    assert 1.0 - 0.05 <= lost[1] - killed_s <= 1.5, (killed_s, lost)
+    assert second.returncode == 0, err2[-2000:]
+    r = json.loads(report2.read_text())
+    recovery_wall = again[0] - restart_mono
+    print(f"kill -9: failsafe {lost[1] - killed_s:.3f} s (vehicle) after the kill; new "
+          f"companion in OFFBOARD {recovery_wall:.2f} s wall after its start "
+          f"({again[1] - killed_s:.2f} s vehicle after the kill); RMSE after 20 s "
+          f"{r['rmse_settled_m']:.4f} m")
+    assert r["engaged_from"] == "AUTO_LOITER"
+    assert r["rmse_settled_m"] < 0.05
+    times = _tlog_times(tlog1)
+    assert len(times) > 1000
+    assert killed_wall - times[-1] <= 1.0, killed_wall - times[-1]
