@@ -136,9 +136,13 @@ class GroundStation:
     def altitudes(self, t0_s: float, t1_s: float) -> list[float]:
         return [a for _, t, a in self.seen.samples if t0_s <= t <= t1_s]
 
-    def close(self) -> None:
+    def stop_reading(self) -> None:
+        """Stop the watching thread (the connection stays open for the caller)."""
         self._stop.set()
         self._thread.join(timeout=2.0)
+
+    def close(self) -> None:
+        self.stop_reading()
         self.conn.close()
 
 
