@@ -9,6 +9,7 @@ import pathlib
 
 import pytest
 
+from companion.config import config_path
 from companion.geo_path import Node, PlacedPath, build, tangent
 from companion.missions import GeoTrajectory, resolve_trajectory
 from companion.trajectories import load_trajectory, waypoints
@@ -283,7 +284,6 @@ def test_build_refuses_a_u_turn() -> None:
 
 
 def test_the_example_mission_loads() -> None:
-    traj = load_trajectory(pathlib.Path(__file__).parents[1] / "config" / "trajectories"
-                           / "mission_loiter.toml")
+    traj = load_trajectory(config_path("trajectories") / "mission_loiter.toml")
     assert traj.needs_origin and len(traj.points) == 4
     assert traj.points[2].loiter_radius_m == 150.0 and traj.points[2].loiter_turns == 1.0
