@@ -41,6 +41,7 @@ from typing import TypeVar
 from companion.attitude_loop import AttitudeLoop, load_attitude_gains
 from companion.controllers.base import Controller, controller_names, make_controller
 from companion.controllers.gains import load_gains
+from companion.controllers.registry import RATE_SECTIONS
 from companion.engage import EngageLimits, Fence
 from companion.identify import StepTest, identification_path
 from companion.mavlink_session import (
@@ -239,11 +240,6 @@ def _flight_plan(args: argparse.Namespace) -> tuple[Controller, SegmentPath, Ses
     path = _flagged("--trajectory", load_trajectory, args.trajectory)
     duration = 160.0 if args.duration is None else args.duration
     return controller, path, SessionConfig(duration_s=duration, **config)
-
-
-RATE_SECTIONS = {"pid": "pid", "mfac": "mfac", "mfpc-pd": "mfpc", "mfpc-l1": "mfpc",
-                 "mpc": "mpc"}
-"""The gains section whose sample_period_s a control rate sets, per controller."""
 
 
 def controller_at(args: argparse.Namespace, rate_hz: float | None) -> Controller:

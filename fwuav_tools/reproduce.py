@@ -34,6 +34,7 @@ from typing import Any
 
 from companion.controllers.base import controller_names, make_controller
 from companion.controllers.gains import SHARED_SECTIONS, Gains, load_gains, tomllib
+from companion.controllers.registry import NAMES
 from companion.flight_loop import FlightLoop, FlightResult, TrackingSample, fly_in_process
 from companion.missions import resolve_trajectory
 from companion.trajectories import SegmentPath, Trajectory, load_trajectory
@@ -53,7 +54,7 @@ PAPER_RMSE_M: dict[str, dict[str, float]] = {
     # Table IV was lost in extraction; the text gives MFPC-L1's rise over the circle
     "s-curve": {"mfpc-l1": 0.0855 + 0.0916},
 }
-DEFAULT_CONTROLLERS = ("pid", "mfac", "mfpc-pd", "mfpc-l1", "mpc")
+DEFAULT_CONTROLLERS = NAMES
 
 
 @dataclass(frozen=True, slots=True)

@@ -43,6 +43,7 @@ from companion.controllers.gains import (
     resolve_shared,
     tomllib,
 )
+from companion.controllers.registry import CONTROLLER_SECTIONS
 from companion.flight_loop import FlightLoop, fly_in_process
 from companion.trajectories import load_trajectory
 from fwuav_tools.reproduce import fly
@@ -54,8 +55,7 @@ from sim_vehicle.wind import parse_wind
 
 OFFSET_M = 10.0
 
-SECTION = {"pid": "pid", "mfac": "mfac", "mfpc-pd": "mfpc_pd", "mfpc-l1": "mfpc_l1",
-           "mpc": "mpc"}
+SECTION = CONTROLLER_SECTIONS
 
 
 @dataclass(frozen=True, slots=True)

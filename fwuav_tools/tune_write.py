@@ -12,7 +12,8 @@ import re
 from collections.abc import Iterable
 from typing import Any
 
-from companion.controllers.gains import CONTROLLER_SECTIONS, SHARED_SECTIONS, tomllib
+from companion.controllers.gains import SHARED_SECTIONS, tomllib
+from companion.controllers.registry import CONTROLLER_SECTIONS
 
 _HEADER = re.compile(r"^\s*\[([A-Za-z0-9_.]+)\]")
 _KEY = re.compile(r"^(\s*)([A-Za-z0-9_]+)(\s*=\s*)([^#]*?)(\s*(#.*)?)$")

@@ -17,7 +17,8 @@ import pytest
 
 from companion.controllers import gains as gains_mod
 from companion.controllers.base import controller_names, make_controller
-from companion.controllers.gains import CONTROLLER_READS, Gains, load_gains, tomllib
+from companion.controllers.gains import Gains, load_gains, tomllib
+from companion.controllers.registry import CONTROLLER_READS
 from companion.flight_loop import FlightLoop, fly_in_process
 from companion.trajectories import load_trajectory
 from sim_vehicle.vehicle import SimVehicle

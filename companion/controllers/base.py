@@ -39,12 +39,14 @@ planned airspeed's steps (they predict no wind).
 
 from __future__ import annotations
 
+import importlib
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from typing import ClassVar
 
-from companion.controllers.gains import CONTROLLER_READS, Gains, LimitGains, load_gains
+from companion.controllers.gains import Gains, LimitGains, load_gains
+from companion.controllers.registry import CONTROLLER_READS, NAMES, SPECS
 from companion.trajectories import ReferencePoint
 from mavlink_bridge.errors import ConfigError
 from mavlink_bridge.vocabulary import GuidanceCommand, VehicleState, wrap_pi
@@ -231,44 +233,40 @@ def path_error_rates(state: VehicleState, ref: ReferencePoint) -> tuple[float, f
 
 # ---------------------------------------------------------------- registry
 
-Factory = Callable[[Gains], Controller]
-_REGISTRY: dict[str, Factory] = {}
-
-
 def register(name: str) -> Callable[[type[Controller]], type[Controller]]:
-    """Class decorator: make the controller available to `make_controller(name)`."""
+    """Class decorator: name the law as companion/controllers/registry.py lists it (the
+    list, not the decorator, makes it available)."""
+    if name not in SPECS:
+        raise ConfigError(f"controller {name!r} is not in companion/controllers/registry.py")
+
     def deco(cls: type[Controller]) -> type[Controller]:
         cls.name = name
-        _REGISTRY[name] = cls  # type: ignore[assignment]
         return cls
     return deco
 
 
-NAMES = ("pid", "mfac", "mfpc-pd", "mfpc-l1", "mpc")
-
-
 def controller_names() -> tuple[str, ...]:
-    """Registered names: the paper's order first, then any others."""
-    _load_all()
-    return tuple(n for n in NAMES if n in _REGISTRY) + tuple(
-        n for n in _REGISTRY if n not in NAMES)
+    """The registry's names, in the paper's order."""
+    return NAMES
+
+
+def controller_class(name: str) -> type[Controller]:
+    """The class of a registered law (its module imported on first use)."""
+    spec = SPECS.get(name)
+    if spec is None:
+        raise ConfigError(f"controller {name!r}: unknown (expected one of "
+                          f"{', '.join(NAMES)})")
+    module, _, cls = spec.target.partition(":")
+    return getattr(importlib.import_module(module), cls)  # type: ignore[no-any-return]
 
 
 def make_controller(name: str, gains: Gains | None = None) -> Controller:
     """A fresh controller by registry name, with the given (or the project's) gains."""
-    _load_all()
-    if name not in _REGISTRY:
-        raise ConfigError(f"controller {name!r}: unknown (expected one of "
-                          f"{', '.join(_REGISTRY)})")
+    factory = controller_class(name)
     if gains is None:
         gains = load_gains(controller=name)
     missing = [s for s in CONTROLLER_READS.get(name, ()) if getattr(gains, s) is None]
     if missing:
         raise ConfigError(f"controller {name!r}: gains [{missing[0]}] incomplete (load them "
                           f"with load_gains(controller={name!r}))")
-    return _REGISTRY[name](gains)
-
-
-def _load_all() -> None:
-    """Import the controller modules so that they register themselves."""
-    from companion.controllers import mfac, mfpc_l1, mfpc_pd, mpc, pid  # noqa: F401
+    return factory(gains)  # type: ignore[call-arg]

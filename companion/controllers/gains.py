@@ -20,6 +20,7 @@ from dataclasses import dataclass, fields
 from typing import Any, get_type_hints
 
 from companion.config import config_path
+from companion.controllers.registry import CONTROLLER_READS, CONTROLLER_SECTIONS
 from mavlink_bridge.errors import ConfigError
 
 try:
@@ -243,15 +244,6 @@ SHARED_SECTIONS = ("ppd", "mfpc")
 """Sections several controllers read; a controller's own values of them live in
 sub-tables of its section, e.g. [mfpc_l1.mfpc], so tuning one never retunes another."""
 
-CONTROLLER_SECTIONS = {"pid": "pid", "mfac": "mfac", "mfpc-pd": "mfpc_pd",
-                       "mfpc-l1": "mfpc_l1", "mpc": "mpc"}
-
-CONTROLLER_READS = {"pid": ("limits", "pid"), "mfac": ("limits", "ppd", "mfac"),
-                    "mfpc-pd": ("limits", "ppd", "mfpc", "mfpc_pd"),
-                    "mfpc-l1": ("limits", "ppd", "mfpc", "mfpc_l1"),
-                    "mpc": ("limits", "mpc")}
-"""The sections each controller reads (tests/test_gains.py checks it against what the
-controllers do read); the others' values mean nothing to its flight."""
 
 Overrides = Mapping[str, Mapping[str, Any]]
 
