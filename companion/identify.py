@@ -2,7 +2,7 @@
 
 The MPC baseline predicts with the autopilot's airspeed and course loops as first-order
 lags (mpc.tau_airspeed_s, mpc.tau_course_s). On the emulator they come from
-`mpc.identify_time_constants`, which resets the plant between its two steps; a real
+`identification.identify_time_constants`, which resets the plant between its two steps; a real
 vehicle cannot be reset, so `fw-companion --identify` flies one sequence in OFFBOARD
 from wherever the vehicle is when control starts:
 
@@ -22,7 +22,7 @@ import math
 from dataclasses import dataclass
 
 from companion.controllers.base import Controller, measured_airspeed
-from companion.controllers.mpc import fit_first_order_tau_at
+from companion.controllers.identification import fit_first_order_tau_at
 from companion.trajectories import ReferencePoint, SegmentPath, waypoints
 from mavlink_bridge.errors import ConfigError
 from mavlink_bridge.vocabulary import GuidanceCommand, VehicleState, wrap_pi

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from companion.controllers import base, l1, mfac, mfpc, mpc
+from companion.controllers import base, identification, l1, mfac, mfpc
 from companion.controllers.base import controller_names, make_controller
 from companion.controllers.gains import (
     PpdGains,
@@ -397,7 +397,7 @@ def test_deterministic_and_bounded(name: str) -> None:
 
 def test_identify_time_constants_of_the_stand_in() -> None:
     plant = StandinPlant(tau_v=3.0, tau_chi=1.5)
-    tau_v, tau_chi = mpc.identify_time_constants(plant.reset, plant.step)
+    tau_v, tau_chi = identification.identify_time_constants(plant.reset, plant.step)
     assert tau_v == pytest.approx(3.0, rel=0.03)
     assert tau_chi == pytest.approx(1.5, rel=0.03)
 

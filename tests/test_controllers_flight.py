@@ -20,7 +20,7 @@ import pytest
 from companion.config import config_path
 from companion.controllers.base import make_controller
 from companion.controllers.gains import Gains
-from companion.controllers.mpc import identify_time_constants
+from companion.controllers.identification import identify_time_constants
 from companion.trajectories import circle, waypoints
 from tests.flight import fly, reference_gains
 from tests.standin_plant import StandinPlant

@@ -11,7 +11,7 @@ import json
 
 import pytest
 
-from companion.controllers.mpc import identify_time_constants
+from companion.controllers.identification import identify_time_constants
 from companion.flight_loop import FlightLoop, fly_in_process
 from companion.identify import StepPlan, StepTest, identification_path
 from mavlink_bridge.errors import ConfigError
