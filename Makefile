@@ -3,7 +3,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup test e2e demo lint bench reproduce check-readme clean
+.PHONY: setup test e2e soak demo lint bench reproduce check-readme clean
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -17,12 +17,16 @@ setup: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest -q -m "not e2e"
+	$(PY) -m pytest -q -m "not e2e and not soak"
 
 # The MAVLink end-to-end flights at speed-up 20 (make test flies them at 5): the issue's
 # stress figure, sensitive to how fast this machine happens to be (tests/test_companion_e2e.py).
 e2e: $(STAMP)
 	$(PY) -m pytest -q -m e2e
+
+# 10 min of vehicle time at speed-up 10: memory and latency drift (tests/test_soak.py).
+soak: $(STAMP)
+	$(PY) -m pytest -q -m soak -s
 
 demo: $(STAMP)
 	$(VENV)/bin/fw-demo

@@ -29,7 +29,8 @@ it), bandwidth (the link budget's line, serial links), timesync (offset_s, rtt_m
 rtt_median_s, rate, exchanges, age_median_s and age_p99_s of the position samples, in
 our wall seconds: times `rate` for vehicle seconds), stale_samples (older than
 --max-sample-age by TIMESYNC: not flown on), fence_breach (how the flight left the
---fence, '' when it did not).
+--fence, '' when it did not), latency_us_p99_per_minute (the latency's p99 over each
+minute of samples at 100 Hz).
 """
 
 from __future__ import annotations
@@ -45,6 +46,10 @@ from typing import Any
 from companion.identify import IdentifiedLags, StepTest
 from companion.mavlink_session import SessionOutcome
 from mavlink_bridge.errors import ConfigError
+
+
+SAMPLES_PER_MINUTE = 6000
+"""Latencies are one per 10 ms sample: a minute of vehicle time at 100 Hz."""
 
 
 def median_p99(values: Sequence[float]) -> tuple[float, float]:
@@ -99,6 +104,8 @@ class FlightReport:
     timesync: dict[str, float] | None = None
     stale_samples: int = 0
     fence_breach: str = ""
+    latency_us_p99_per_minute: tuple[float, ...] = ()
+    """p99 of the latency over each minute of vehicle time (a drift shows here)."""
     identified: dict[str, float] | None = None
     """--identify: the fitted lags (tau_airspeed_s, tau_course_s)."""
 
@@ -165,6 +172,9 @@ def build_report(outcome: SessionOutcome, controller: str, trajectory: str,
         would_refuse=outcome.would_refuse, control_rate_hz=outcome.control_rate_hz,
         bandwidth=outcome.bandwidth, timesync=dict(outcome.timesync),
         stale_samples=outcome.stale_samples, fence_breach=outcome.fence_breach,
+        latency_us_p99_per_minute=tuple(
+            median_p99(outcome.latencies_us[i:i + SAMPLES_PER_MINUTE])[1]
+            for i in range(0, len(outcome.latencies_us), SAMPLES_PER_MINUTE)),
         identified=None if identified is None else {
             "tau_airspeed_s": identified.tau_airspeed_s,
             "tau_course_s": identified.tau_course_s})
