@@ -47,7 +47,6 @@ from companion.identify import IdentifiedLags, StepTest
 from companion.mavlink_session import SessionOutcome
 from mavlink_bridge.errors import ConfigError
 
-
 SAMPLES_PER_MINUTE = 6000
 """Latencies are one per 10 ms sample: a minute of vehicle time at 100 Hz."""
 
