@@ -24,7 +24,7 @@ test: $(STAMP)
 e2e: $(STAMP)
 	$(PY) -m pytest -q -m e2e
 
-# 10 min of vehicle time at speed-up 10: memory and latency drift (tests/test_soak.py).
+# 10 min of vehicle time at speed-up 5 (2 min): memory and latency drift (tests/test_soak.py).
 soak: $(STAMP)
 	$(PY) -m pytest -q -m soak -s
 

@@ -1,4 +1,4 @@
-"""Soak: 10 min of vehicle time at speed-up 10 (`make soak`; not part of `make test`).
+"""Soak: 10 min of vehicle time at speed-up 5 (`make soak`; not part of `make test`).
 
 fw-sim and fw-companion as subprocesses; their resident memory (VmRSS) is read every
 second: after the first minute's warm-up it must stay flat (growth < 5 MB); the
@@ -19,7 +19,7 @@ from tests.companion_support import start_fw_sim, stop_gently
 
 pytestmark = pytest.mark.soak
 VEHICLE_S = 600.0
-SPEEDUP = 10.0
+SPEEDUP = 5.0
 
 
 def _rss_mb(pid: int) -> float:
