@@ -41,8 +41,10 @@ from fwuav_tools.published import check_published, markdown_tables, read_readme,
 from mavlink_bridge.cli_common import ToolParser, json_output
 from mavlink_bridge.errors import FwUavError
 from mavlink_bridge.geo import PROJECTIONS, GeoOrigin
+from sim_vehicle.autopilot import AutopilotGains
 from sim_vehicle.cli import parse_home
 from sim_vehicle.endpoint import PX4_SITL_HOME
+from sim_vehicle.params import AirframeParams
 from sim_vehicle.sensors import SensorSpec, parse_gps_noise
 from sim_vehicle.vehicle import TABLE_II, SimVehicle
 from sim_vehicle.wind import parse_wind
@@ -82,19 +84,23 @@ class Run:
 
 def fly(controller: str, trajectory: Trajectory, wind: str, duration_s: float,
         gains: Gains | None = None, *, keep_samples: bool = False, seed: int = 0,
-        sensors: SensorSpec | None = None) -> Run:
+        sensors: SensorSpec | None = None, params: AirframeParams | None = None,
+        autopilot: AutopilotGains | None = None) -> Run:
     """One in-process flight from Table II (the trajectory starts there at t = 0).
 
     The path is anchored as the companion anchors it over MAVLink: its start moved to
     the vehicle and turned to the vehicle's course (north). The paper's paths already
     start there; a looping waypoint file does not (its first point is a corner, cut by
     an arc, so the path starts where the first leg leaves that arc). A localized mission
-    (geo_path.PlacedPath) stays where it is: anchoring adds its approach leg.
+    (geo_path.PlacedPath) stays where it is: anchoring adds its approach leg. `params`
+    and `autopilot` fly another airframe and inner-loop gains (fw-campaign); by default
+    the nominal airframe with the gains design_gains gives it.
     """
     if isinstance(trajectory, SegmentPath):
         trajectory = trajectory.anchored(TABLE_II.north_m, TABLE_II.east_m,
                                          TABLE_II.yaw_rad, 0.0)
-    vehicle = SimVehicle(wind=parse_wind(wind), seed=seed, sensors=sensors)
+    vehicle = SimVehicle(params, wind=parse_wind(wind), seed=seed, sensors=sensors,
+                         gains=autopilot)
     loop = FlightLoop(make_controller(controller, gains), trajectory,
                       keep_samples=keep_samples)
     result = fly_in_process(vehicle, loop, duration_s)

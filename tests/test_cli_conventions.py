@@ -23,6 +23,7 @@ TOOLS = {
     "fw-reproduce": "fwuav_tools.reproduce",
     "fw-bench": "fwuav_tools.bench",
     "fw-demo": "fwuav_tools.demo",
+    "fw-campaign": "fwuav_tools.campaign",
 }
 
 
@@ -51,7 +52,7 @@ def test_version_help_and_a_bad_option(prog: str) -> None:
 
 
 @pytest.mark.parametrize("prog", ["fw-sim", "fw-companion", "fw-monitor", "fw-reproduce",
-                                  "fw-bench"])
+                                  "fw-bench", "fw-campaign"])
 def test_json_takes_a_file_or_dash(prog: str) -> None:
     text = _help(TOOLS[prog])
     assert re.search(r"--json FILE.*?\(- for stdout", text), text
