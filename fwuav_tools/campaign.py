@@ -170,12 +170,13 @@ def run(campaign: Campaign, store: Store, scheduler: str | None, workers: int
     rows = {f: store.get(f) for f in flights}
     todo = [f for f in flights if rows[f] is None]
     engine = {"flights": len(flights), "from_store": len(flights) - len(todo),
-              "flown": 0, "wall_s": 0.0, "flight_s": 0.0, "workers": 0}
+              "flown": 0, "wall_s": 0.0, "flight_s": 0.0, "workers": 0, "startup_s": 0.0}
     if todo:
         from dask.distributed import as_completed
 
         t0 = time.monotonic()
         with dask_client(scheduler, workers) as client:
+            engine["startup_s"] = time.monotonic() - t0
             engine["workers"] = len(client.scheduler_info()["workers"])
             bar = Progress(len(flights), len(flights) - len(todo))
             futures = {client.submit(fly_flight, campaign, *f, pure=False,

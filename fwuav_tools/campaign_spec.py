@@ -4,6 +4,8 @@
     controllers = ["pid", "mfac", "mfpc-pd", "mfpc-l1", "mpc"]
     trajectories = ["circle"]          # built-in names or trajectory files
     winds = ["none"]                   # wind specs; "{seed}" is replaced by the draw's seed
+    # or, instead of every trajectory in every wind, a list of TRAJECTORY[@WIND]:
+    # scenarios = ["circle", "s-curve", "circle@crosswind"]
     gps_noise = "none"                 # or POS_M,VEL_MPS[,LATENCY_S] (fw-reproduce --gps-noise)
     draws = 8
     seed = 1
@@ -64,8 +66,8 @@ LOOPS: dict[str, tuple[str, ...]] = {
 DISTRIBUTIONS = ("uniform", "normal", "choice")
 BY = ("factor", "offset", "value")
 MAX_ATTEMPTS = 50
-_CAMPAIGN_KEYS = ("controllers", "trajectories", "winds", "gps_noise", "draws", "seed",
-                  "duration_s", "mpc_reidentified")
+_CAMPAIGN_KEYS = ("controllers", "trajectories", "winds", "scenarios", "gps_noise", "draws",
+                  "seed", "duration_s", "mpc_reidentified")
 
 
 class CampaignError(ConfigError):
@@ -99,8 +101,8 @@ class Campaign:
 
     name: str
     controllers: tuple[str, ...]
-    trajectories: tuple[str, ...]
-    winds: tuple[str, ...]
+    scenarios: tuple[tuple[str, str], ...]
+    """(trajectory, wind) pairs."""
     gps_noise: str
     draws: int
     seed: int
@@ -116,9 +118,8 @@ class Campaign:
         return self.controllers + ((REIDENTIFIED,) if self.mpc_reidentified else ())
 
     @property
-    def scenarios(self) -> tuple[tuple[str, str], ...]:
-        """(trajectory, wind) pairs, every trajectory in every wind."""
-        return tuple((t, w) for t in self.trajectories for w in self.winds)
+    def trajectories(self) -> tuple[str, ...]:
+        return tuple(dict.fromkeys(t for t, _ in self.scenarios))
 
     def fingerprint(self) -> str:
         """A hash of everything that decides a flight's result (not the number of draws:
@@ -169,18 +170,7 @@ def campaign_from_dict(data: dict[str, Any], name: str, *, draws: int | None = N
     reid = c.get("mpc_reidentified", "mpc" in controllers)
     if not isinstance(reid, bool):
         raise CampaignError(f"campaign.mpc_reidentified: expected true or false, got {reid!r}")
-    trajectories = tuple(_strings(c, "trajectories", ["circle"]))
-    for t in trajectories:
-        try:
-            resolve_trajectory(load_trajectory(t), PX4_SITL_HOME, "wgs84")
-        except ConfigError as exc:
-            raise CampaignError(f"campaign.trajectories: {exc}") from None
-    winds = tuple(_strings(c, "winds", ["none"]))
-    for w in winds:
-        try:
-            parse_wind(w.replace("{seed}", "1"))
-        except ConfigError as exc:
-            raise CampaignError(f"campaign.winds: {exc}") from None
+    scenarios = _scenarios(c)
     gps = c.get("gps_noise", "none")
     if not isinstance(gps, str):
         raise CampaignError(f"campaign.gps_noise: expected a string, got {gps!r}")
@@ -210,8 +200,33 @@ def campaign_from_dict(data: dict[str, Any], name: str, *, draws: int | None = N
     for key, d in loops:
         if d.by != "factor":
             raise CampaignError(f"autopilot.{key}.by: a loop's gains are scaled (factor)")
-    return Campaign(name, controllers, trajectories, winds, gps, n, s, float(dur), reid,
+    return Campaign(name, controllers, scenarios, gps, n, s, float(dur), reid,
                     airframe, loops, designed_on)
+
+
+def _scenarios(c: dict[str, Any]) -> tuple[tuple[str, str], ...]:
+    """`scenarios` (TRAJECTORY[@WIND] each), or every trajectory in every wind."""
+    if "scenarios" in c:
+        if "trajectories" in c or "winds" in c:
+            raise CampaignError("campaign.scenarios: give either scenarios or "
+                                "trajectories and winds")
+        pairs = [(t, w or "none") for t, _, w in
+                 (x.partition("@") for x in _strings(c, "scenarios", []))]
+    else:
+        pairs = [(t, w) for t in _strings(c, "trajectories", ["circle"])
+                 for w in _strings(c, "winds", ["none"])]
+    if len(set(pairs)) != len(pairs):
+        raise CampaignError("campaign.scenarios: a scenario is named twice")
+    for t, w in pairs:
+        try:
+            resolve_trajectory(load_trajectory(t), PX4_SITL_HOME, "wgs84")
+        except ConfigError as exc:
+            raise CampaignError(f"campaign.trajectories: {exc}") from None
+        try:
+            parse_wind(w.replace("{seed}", "1"))
+        except ConfigError as exc:
+            raise CampaignError(f"campaign.winds: {exc}") from None
+    return tuple(pairs)
 
 
 def draw_airframe(campaign: Campaign, index: int) -> Draw:

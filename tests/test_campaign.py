@@ -67,6 +67,9 @@ def test_the_example_is_a_valid_campaign_of_five_controllers_on_the_circle(
     ("[autopilot]\nyaw = { uniform = [0.9, 1.1] }\n", "autopilot.yaw"),
     ("[autopilot]\ndesigned_on = 'wind tunnel'\n", "autopilot.designed_on"),
     ("[campaign]\nseed = 'one'\n", "campaign.seed"),
+    ("[campaign]\nscenarios = ['circle']\nwinds = ['none']\n", "campaign.scenarios"),
+    ("[campaign]\nscenarios = ['circle@gale']\n", "campaign.winds"),
+    ("[campaign]\nscenarios = ['spiral']\n", "campaign.trajectories"),
     ("not toml [", "invalid TOML"),
 ])
 def test_a_bad_campaign_file_exits_2_naming_the_key(tmp_path, capsys, body, key) -> None:
@@ -89,6 +92,16 @@ def test_bad_flags_exit_2(tmp_path, capsys) -> None:
         err = capsys.readouterr().err
         assert err.startswith("fw-campaign: error: ") and argv[0] in err, err
     assert cli.main([]) == 2
+
+
+def test_scenarios_are_every_trajectory_in_every_wind_or_a_list() -> None:
+    grid = campaign_from_dict({"campaign": {"trajectories": ["circle", "s-curve"],
+                                            "winds": ["none", "crosswind"]}}, "g")
+    assert len(grid.scenarios) == 4
+    listed = campaign_from_dict({"campaign": {"scenarios": [
+        "circle", "s-curve", "circle@crosswind"]}}, "l")
+    assert listed.scenarios == (("circle", "none"), ("s-curve", "none"),
+                                ("circle", "crosswind"))
 
 
 def test_a_draw_depends_on_the_seed_and_its_index_only() -> None:
