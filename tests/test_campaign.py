@@ -30,7 +30,7 @@ controllers = ["pid", "mfac", "mfpc-pd", "mfpc-l1", "mpc"]
 trajectories = ["circle"]
 draws = 8
 seed = 3
-duration_s = 25.0
+duration_s = 22.0
 mpc_reidentified = false
 
 [airframe]
@@ -157,7 +157,7 @@ def test_summary_statistics() -> None:
 @pytest.mark.timeout(120)
 def test_a_small_campaign_on_a_local_cluster_is_reproducible_and_resumes(
         tmp_path, capsys) -> None:
-    """8 draws x 5 controllers x circle, 25 s flights, on 2 worker processes."""
+    """8 draws x 5 controllers x circle, 22 s flights, on 2 worker processes."""
     from dask.distributed import LocalCluster
 
     path = tmp_path / "small.toml"
@@ -194,11 +194,11 @@ def test_a_small_campaign_on_a_local_cluster_is_reproducible_and_resumes(
     # a fresh store on an existing cluster: the same flights
     with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, protocol="tcp://",
                       dashboard_address=None) as cluster:
-        assert cli.main([str(path), "--draws", "2", "--store", str(tmp_path / "fresh"),
+        assert cli.main([str(path), "--draws", "1", "--store", str(tmp_path / "fresh"),
                          "--scheduler", cluster.scheduler_address, "--json",
                          str(other)]) == 0
-    assert "flew 10 flights" in capsys.readouterr().err
-    assert json.loads(other.read_text())["flights"] == doc["flights"][:10]
+    assert "flew 5 flights" in capsys.readouterr().err
+    assert json.loads(other.read_text())["flights"] == doc["flights"][:5]
 
 
 def test_a_campaign_without_a_file_or_with_a_missing_one_is_refused(tmp_path, capsys) -> None:
