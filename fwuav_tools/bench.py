@@ -1,6 +1,6 @@
 """fw-bench: how fast the emulator (and, when asked, the controllers) run.
 
-`fw-bench [--only sim|controllers] [--json FILE] [--repeats N]`. Each figure is the
+`fw-bench [--only sim|controllers|zenoh|companion] [--json FILE] [--repeats N]`. Each figure is the
 median of N repeats measured in this one run, so ratios between figures are fair even
 on a shared, noisy machine. The sim figure is 160 s of closed-loop flight (autopilot's
 orbit guidance holding the paper's circle) through the in-process face; beside it the
@@ -77,11 +77,13 @@ def bench_sim(repeats: int) -> dict[str, object]:
 
 def _sections() -> dict[str, Section]:
     sections: dict[str, Section] = {"sim": bench_sim}
+    from fwuav_tools.bench_companion import bench_companion
     from fwuav_tools.bench_controllers import bench_controllers
     from fwuav_tools.bench_zenoh import bench_zenoh
 
     sections["controllers"] = bench_controllers
     sections["zenoh"] = bench_zenoh
+    sections["companion"] = bench_companion
     return sections
 
 
@@ -106,8 +108,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.repeats < 1:
         parser.error("--repeats must be >= 1")
-    # the zenoh section flies real MAVLink flights (a minute of wall time each): opt-in
-    names = [args.only] if args.only else [n for n in sections if n != "zenoh"]
+    # the zenoh and companion sections fly real MAVLink flights (minutes): opt-in
+    names = [args.only] if args.only else [n for n in sections
+                                           if n not in ("zenoh", "companion")]
     results: dict[str, dict[str, object]] = {}
     for name in names:
         if sys.stderr.isatty():

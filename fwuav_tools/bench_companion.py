@@ -1,0 +1,131 @@
+"""fw-bench's companion section: what one control step costs fw-companion in CPU.
+
+fw-companion (MFPC-L1 on the circle, default flags: PX4 attitude setpoints) flies
+against fw-sim, both subprocesses on cores of their own (bench_zenoh.two_cores), with
+Zenoh off (--no-zenoh) and on (its relay child included). A flight's CPU is the
+companion's user + system time from os.wait4, which includes its reaped children (the
+relay). Start-up (imports, heartbeat, engage) costs the same in a short and a long
+flight, so the steady-state cost of a step is
+
+    (CPU of the long flight - CPU of the short one) / (steps flown more),
+
+and the same over the telemetry messages received more (the companion's "link totals"
+log line). Short and long flights alternate in one run, repeated N times; each figure
+is the median of the N differences, also as a ratio to a bare RK4 step of the
+airframe's equations (bench._dynamics_step_us) timed between the flights of the same
+run, so that the ratio holds on a machine whose speed drifts.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from fwuav_tools.bench_zenoh import _free_port, two_cores
+
+SPEEDUP = 10.0
+SHORT_S, LONG_S = 10.0, 70.0
+"""Vehicle seconds of the flight pair: 6000 control steps apart at 100 Hz."""
+_RECEIVED = re.compile(r"link totals: received (\d+)")
+
+
+def _wait_cpu_s(proc: subprocess.Popen[bytes], timeout_s: float) -> float:
+    """User + system seconds of a finished child, its reaped children included."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        pid, _status, usage = os.wait4(proc.pid, os.WNOHANG)
+        if pid:
+            proc.returncode = _status
+            return usage.ru_utime + usage.ru_stime
+        if time.monotonic() > deadline:
+            proc.kill()
+            _pid, _status, usage = os.wait4(proc.pid, 0)
+            proc.returncode = _status
+            raise RuntimeError(f"fw-companion did not end within {timeout_s:g} s")
+        time.sleep(0.05)
+
+
+def flight_cpu(workdir: Path, flight_s: float, *, zenoh: bool, speedup: float = SPEEDUP,
+               extra: tuple[str, ...] = ()) -> dict[str, float]:
+    """One flight: the companion's CPU seconds, steps flown, messages received."""
+    udp = _free_port(socket.SOCK_DGRAM)
+    tcp = _free_port(socket.SOCK_STREAM)
+    report = workdir / "report.json"
+    errlog = workdir / "companion.log"
+    cores = two_cores()
+    sim_args = ["--out", f"udpout:127.0.0.1:{udp}", "--tcp", f"127.0.0.1:{tcp}",
+                "--speedup", f"{speedup:g}"]
+    pin = "" if cores is None else f"os.sched_setaffinity(0, {{{cores[0]}}}); "
+    sim = subprocess.Popen(
+        [sys.executable, "-c", f"import os, sys; {pin}from sim_vehicle.cli import main; "
+         f"sys.exit(main({sim_args!r}))"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    zargs = (["--zenoh-listen", f"tcp/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"] if zenoh
+             else ["--no-zenoh"])
+    if cores is not None:
+        zargs += ["--cpu", str(cores[1])]
+    cmd = [sys.executable, "-m", "companion.cli", "--connect", f"udpin:127.0.0.1:{udp}",
+           "--duration", f"{flight_s:g}", "--report", str(report), *zargs, *extra]
+    try:
+        with errlog.open("wb") as err:
+            proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
+            cpu_s = _wait_cpu_s(proc, flight_s / speedup + 60.0)
+    finally:
+        sim.terminate()
+        sim.wait(10)
+    data = json.loads(report.read_text())
+    received = _RECEIVED.search(errlog.read_text(errors="replace"))
+    return {"cpu_s": cpu_s, "steps": float(data["steps"]),
+            "received": float(received.group(1)) if received else float("nan"),
+            "p99_us": float(data["latency_us_p99"]), "rmse_m": float(data["rmse_m"])}
+
+
+def _rk4_us() -> float:
+    from fwuav_tools.bench import _dynamics_step_us
+
+    return _dynamics_step_us(False)
+
+
+def bench_companion(repeats: int, *, short_s: float = SHORT_S, long_s: float = LONG_S,
+                    speedup: float = SPEEDUP,
+                    modes: tuple[str, ...] = ("zenoh_off", "zenoh_on")) -> dict[str, object]:
+    """The marginal CPU per control step and per message, per Zenoh mode (see above)."""
+    runs: dict[str, list[dict[str, float]]] = {m: [] for m in modes}
+    rk4: list[float] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(repeats):
+            for mode in modes:
+                rk4.append(_rk4_us())
+                pair = [flight_cpu(Path(tmp), s, zenoh=mode == "zenoh_on", speedup=speedup)
+                        for s in (short_s, long_s)]
+                short, long_ = pair
+                steps = long_["steps"] - short["steps"]
+                msgs = long_["received"] - short["received"]
+                cpu_us = (long_["cpu_s"] - short["cpu_s"]) * 1e6
+                runs[mode].append({"step_us": cpu_us / steps, "msg_us": cpu_us / msgs,
+                                   "msgs_per_step": msgs / steps, "p99_us": long_["p99_us"],
+                                   "rmse_m": long_["rmse_m"]})
+    rk4_us = statistics.median(rk4)
+    out: dict[str, object] = {"rk4_step_us": round(rk4_us, 2), "repeats": repeats,
+                              "flights_s": f"{short_s:g}/{long_s:g}", "speedup": speedup}
+    for mode, rows in runs.items():
+        step_us = statistics.median(r["step_us"] for r in rows)
+        msg_us = statistics.median(r["msg_us"] for r in rows)
+        out[mode] = {
+            "cpu_us_per_step": round(step_us, 1),
+            "rk4_steps_per_step": round(step_us / rk4_us, 2),
+            "cpu_us_per_message": round(msg_us, 1),
+            "rk4_steps_per_message": round(msg_us / rk4_us, 2),
+            "messages_per_step": round(statistics.median(r["msgs_per_step"] for r in rows), 2),
+            "latency_us_p99": round(statistics.median(r["p99_us"] for r in rows), 1),
+            "rmse_m": round(statistics.median(r["rmse_m"] for r in rows), 4),
+        }
+    return out
