@@ -36,9 +36,11 @@ counted late; those more than `max_lag_s` behind the newest are dropped and coun
 missed. The main thread wakes once per position sample (a subscription to
 LOCAL_POSITION_NED), not once per message. Latency is measured on the wall clock from
 the decode of the position sample to the return of the setpoint's send. Observers:
-callables appended to `on_message` (every received message), `on_sample` (state,
-command, tracking sample, latency in us, after the setpoint left) and `on_status`
-(each vehicle HEARTBEAT): the Zenoh relay hooks in there.
+callables appended to `on_message` (every decoded message: the link decodes only
+READ_MESSAGES), `on_frame` (the raw bytes of every frame received, decoded or not, a
+list per wake-up), `on_sample` (state, command, tracking sample, latency in us, after
+the setpoint left) and `on_status` (each vehicle HEARTBEAT): the Zenoh relay hooks in
+there, and its child process decodes the frames.
 """
 
 from __future__ import annotations
@@ -124,6 +126,21 @@ GUIDED_COMMANDS = (ids.MAV_CMD_GUIDED_CHANGE_SPEED, ids.MAV_CMD_GUIDED_CHANGE_AL
                    ids.MAV_CMD_GUIDED_CHANGE_HEADING)
 NOT_SENT = "NOT_SENT"
 ORIGIN_MESSAGES = ("HOME_POSITION", "GPS_GLOBAL_ORIGIN")
+READ_MESSAGES = frozenset(("HEARTBEAT", "ATTITUDE", "LOCAL_POSITION_NED", "VFR_HUD",
+                           "WIND_COV", "COMMAND_ACK", "STATUSTEXT", "TIMESYNC",
+                           *ORIGIN_MESSAGES))
+"""What the session reads (telemetry.TelemetryDecoder, the status, TIMESYNC, a mission's
+origin): the only messages the link decodes (Link.decode_only). Every other frame is
+counted and, for on_frame observers, kept raw."""
+UNREAD_STREAMS = ("GLOBAL_POSITION_INT", "GPS_RAW_INT", "ATTITUDE_TARGET",
+                  "POSITION_TARGET_LOCAL_NED", "POSITION_TARGET_GLOBAL_INT", "SYS_STATUS",
+                  "SYSTEM_TIME", "EXTENDED_SYS_STATE", "BATTERY_STATUS", "ALTITUDE",
+                  "ATTITUDE_QUATERNION")
+"""Streams PX4 and ArduPilot send unasked that nothing in the session reads: stopped
+(MAV_CMD_SET_MESSAGE_INTERVAL -1) on the companion's link when `stop_unread_streams`.
+Autopilots apply intervals per MAVLink channel, so a ground station on another link
+keeps them (fw-sim has one set of streams for all its outputs). Never a READ_MESSAGES
+type: HEARTBEAT, ATTITUDE, the position, VFR_HUD, WIND_COV, HOME_POSITION stay."""
 UPLINKS = {"attitude": PX4_ATTITUDE_UPLINK, "path": PX4_PATH_UPLINK,
            "velocity": PX4_PATH_UPLINK, "guided": ARDUPLANE_GUIDED_UPLINK}
 """What each setpoint writer sends per control tick (for the link budget)."""
@@ -138,6 +155,12 @@ log = logging.getLogger("fw-companion")
 _POLL_S = 0.05
 _MORE = re.compile(r"\(\+(\d+) more\)")
 _MODE_RETRY_S = 0.25
+
+
+def stop_list(streamed: dict[str, float] | None = None) -> tuple[str, ...]:
+    """The UNREAD_STREAMS to stop: never one the session reads or asked a rate for."""
+    keep = READ_MESSAGES | set(streamed or ())
+    return tuple(n for n in UNREAD_STREAMS if n not in keep)
 
 
 def _arrival(msg: Message) -> float:
@@ -193,6 +216,9 @@ class SessionConfig:
     on: counted as stale (and missed)."""
     timesync_period_s: float = 0.5
     """Wall seconds between two TIMESYNC requests."""
+    stop_unread_streams: bool | None = None
+    """Stop the UNREAD_STREAMS on this link (with the stream requests); None: unless an
+    on_frame observer republishes the telemetry (the Zenoh relay)."""
 
     def __post_init__(self) -> None:
         if self.autopilot not in AUTOPILOT_CHOICES:
@@ -300,6 +326,7 @@ class CompanionSession:
         self.takeover: Takeover | None = None
         self.engaged_from = ""
         self.on_message: list[Callable[[Message], None]] = []
+        self.on_frame: list[Callable[[list[bytes]], None]] = []
         self.on_sample: list[SampleObserver] = []
         self.on_status: list[Callable[[VehicleStatus], None]] = []
         self._stop = threading.Event()
@@ -349,6 +376,11 @@ class CompanionSession:
         msgs: list[Message] = []
         while True:
             got = self.link.drain()
+            if self.on_frame:
+                frames = self.link.drain_frames()
+                if frames:
+                    for observe in self.on_frame:
+                        observe(frames)
             if got:
                 msgs += got
                 if any(m.get_type() == TICK_MESSAGE for m in got):
@@ -481,6 +513,10 @@ class CompanionSession:
     def run(self) -> SessionOutcome:
         """Fly the whole session; raises NoHeartbeat, EngageRefused, ControlTaken or
         Interrupted before control."""
+        if hasattr(self.link, "decode_only"):
+            self.link.decode_only(sorted(READ_MESSAGES))
+            if self.on_frame:
+                self.link.keep_frames(4096)
         with self.link.subscribe(TICK_MESSAGE, maxlen=256) as self._tick:
             self._wait_heartbeat()
             self._choose_dialect()
@@ -594,6 +630,22 @@ class CompanionSession:
         self.stream_results = request_streams(self.link, rates, target=self.target)
         log.info("streams: %s", ", ".join(
             f"{n} {rates[n]:g} Hz {r.name}" for n, r in self.stream_results.items()))
+        stop = self.config.stop_unread_streams
+        if stop if stop is not None else not self.on_frame:
+            self._stop_streams(stop_list(rates))
+
+    def _stop_streams(self, names: tuple[str, ...]) -> None:
+        """Stop streams nothing reads (one attempt each; the autopilot may not have
+        them: its refusal is logged, not reported); the first silence ends the asking."""
+        said: dict[str, str] = {}
+        for name in names:
+            answer = request_streams(self.link, {name: 0.0}, target=self.target,
+                                     attempts=1, ack_timeout_s=0.3)[name]
+            said[name] = answer.name
+            if answer.timed_out:
+                break
+        log.info("streams stopped (not read): %s",
+                 ", ".join(f"{n} {r}" for n, r in said.items()) or "none")
 
     def _localize_path(self) -> None:
         """A mission in latitude / longitude is placed about the autopilot's origin

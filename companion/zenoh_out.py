@@ -1,8 +1,9 @@
 """The companion's telemetry on Zenoh: the relay attached to a flight session.
 
-Attaches observers to a `CompanionSession`: every received MAVLink message goes to
-mavlink/<sysid>/<compid>/<NAME>, each position sample to fwuav/<sysid>/state, each
-control step to fwuav/<sysid>/tracking; the status queryable answers mode, armed,
+Attaches observers to a `CompanionSession`: every received MAVLink frame (raw: this
+process decodes only what the session reads) goes to mavlink/<sysid>/<compid>/<NAME>,
+each position sample to fwuav/<sysid>/state, each control step to fwuav/<sysid>/tracking;
+the status queryable answers mode, armed,
 controller, trajectory and link health. The relay runs in a child process
 (mavlink_bridge.relay_process): the observers append to a list that goes down a pipe
 once per control step without waiting, so neither Zenoh nor the JSON work shares the
@@ -36,7 +37,7 @@ class ZenohTelemetry:
 
     def attach(self, session: object) -> None:
         """Register on a CompanionSession's on_message / on_sample / on_status lists."""
-        session.on_message.append(self.on_message)  # type: ignore[attr-defined]
+        session.on_frame.append(self.on_frames)  # type: ignore[attr-defined]
         session.on_sample.append(self.on_sample)  # type: ignore[attr-defined]
         session.on_status.append(self.on_status)  # type: ignore[attr-defined]
         self._link = session.link  # type: ignore[attr-defined]
@@ -44,6 +45,13 @@ class ZenohTelemetry:
     def on_message(self, msg: Message) -> None:
         if msg.get_srcSystem() == self.sysid:
             self.relay.publish_message(msg)
+
+    def on_frames(self, frames: list[bytes]) -> None:
+        """Raw frames of the vehicle (the others are not republished), not decoded here."""
+        sysid, publish = self.sysid, self.relay.publish_frame
+        for frame in frames:
+            if frame[5 if frame[0] == 0xFD else 3] == sysid:
+                publish(frame)
 
     def on_sample(self, state: VehicleState, command: Command, sample: LoopSample | None,
                   latency_us: float) -> None:

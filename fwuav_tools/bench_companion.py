@@ -37,14 +37,14 @@ SHORT_S, LONG_S = 10.0, 70.0
 _RECEIVED = re.compile(r"link totals: received (\d+)")
 
 
-def _wait_cpu_s(proc: subprocess.Popen[bytes], timeout_s: float) -> float:
-    """User + system seconds of a finished child, its reaped children included."""
+def _wait_cpu_s(proc: subprocess.Popen[bytes], timeout_s: float) -> tuple[float, float]:
+    """(user, system) seconds of a finished child, its reaped children included."""
     deadline = time.monotonic() + timeout_s
     while True:
         pid, _status, usage = os.wait4(proc.pid, os.WNOHANG)
         if pid:
             proc.returncode = _status
-            return usage.ru_utime + usage.ru_stime
+            return usage.ru_utime, usage.ru_stime
         if time.monotonic() > deadline:
             proc.kill()
             _pid, _status, usage = os.wait4(proc.pid, 0)
@@ -77,13 +77,13 @@ def flight_cpu(workdir: Path, flight_s: float, *, zenoh: bool, speedup: float = 
     try:
         with errlog.open("wb") as err:
             proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
-            cpu_s = _wait_cpu_s(proc, flight_s / speedup + 60.0)
+            user_s, sys_s = _wait_cpu_s(proc, flight_s / speedup + 60.0)
     finally:
         sim.terminate()
         sim.wait(10)
     data = json.loads(report.read_text())
     received = _RECEIVED.search(errlog.read_text(errors="replace"))
-    return {"cpu_s": cpu_s, "steps": float(data["steps"]),
+    return {"cpu_s": user_s + sys_s, "sys_s": sys_s, "steps": float(data["steps"]),
             "received": float(received.group(1)) if received else float("nan"),
             "p99_us": float(data["latency_us_p99"]), "rmse_m": float(data["rmse_m"])}
 

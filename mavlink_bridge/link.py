@@ -43,6 +43,7 @@ from dataclasses import dataclass
 from mavlink_bridge import ids
 from mavlink_bridge.delay import MAX_DELAY_S, DelayLine
 from mavlink_bridge.errors import ConfigError, LinkError
+from mavlink_bridge.framing import Framer
 from mavlink_bridge.identity import (
     COMPANION_HEARTBEAT,
     DEFAULT_TARGET,
@@ -105,6 +106,9 @@ class LinkCounters:
     tx_dropped: int = 0
     """Frames a serial endpoint dropped because its transmit buffer was full: more was
     sent than baud / 10 bytes/s carries (mavlink_bridge.uart)."""
+    undecoded: int = 0
+    """Good frames received (and counted in `received`) but not decoded: their type is
+    outside Link.decode_only()."""
 
 
 class Subscription:
@@ -180,6 +184,10 @@ class Link:
         self._subs: tuple[Subscription, ...] = ()
         self._responders: dict[str, Callable[[Message], None]] = {}
         self._parsers: dict[tuple[int, object], object] = {}
+        self._framers: dict[tuple[int, object], Framer] = {}
+        self._decode_names: frozenset[str] | None = None  # None: decode every frame
+        self._decode_ids: frozenset[int] = frozenset()
+        self._frames: collections.deque[bytes] | None = None
         self._n = collections.Counter[str]()
         self.last_io_error = ""
         self._t0 = time.monotonic()
@@ -422,17 +430,62 @@ class Link:
         else:
             responders[msg_type] = handler
         self._responders = responders
+        self._update_decode()
 
     def subscribe(self, *types: str, maxlen: int = 1024) -> Subscription:
         """A private queue of the given message types, from now until its close()."""
         sub = Subscription(self, frozenset(types), maxlen)
         with self._count_lock:
             self._subs = (*self._subs, sub)
+        self._update_decode()
         return sub
 
     def _unsubscribe(self, sub: Subscription) -> None:
         with self._count_lock:
             self._subs = tuple(s for s in self._subs if s is not sub)
+        self._update_decode()
+
+    def decode_only(self, names: Sequence[str] | None) -> None:
+        """From now on decode only frames of these message types (None: every frame).
+
+        The others are still framed, checksummed, counted (`received`, and `undecoded`),
+        accounted to their peer, written to the .tlog and kept by keep_frames(), but
+        never become a message: recv(), drain() and subscriptions do not see them.
+        HEARTBEAT (the peer table needs it), the types of set_responder() handlers and
+        of typed subscriptions are always decoded. A signed link decodes everything (a
+        frame is believed only once its signature is checked). ConfigError for an
+        unknown name.
+        """
+        self._decode_names = None if names is None else frozenset(names)
+        for name in self._decode_names or ():
+            ids.message_id(name)
+        self._update_decode()
+
+    def _update_decode(self) -> None:
+        names = self._decode_names
+        if names is None:
+            return
+        always = {"HEARTBEAT", *self._responders}
+        for sub in self._subs:
+            always.update(sub.types)
+        wanted = frozenset(ids.message_id(n) for n in names | always
+                           if hasattr(ids.dialect, f"MAVLINK_MSG_ID_{n}"))
+        self._decode_ids = wanted
+        for framer in list(self._framers.values()):
+            framer.wanted = wanted
+
+    def keep_frames(self, maxlen: int | None) -> None:
+        """Keep the raw bytes of every good frame received (decoded or not), oldest first,
+        for drain_frames(); None stops. A consumer that republishes everything (the
+        Zenoh relay's child decodes them) then costs this process no decoding."""
+        self._frames = None if maxlen is None else collections.deque(maxlen=maxlen)
+
+    def drain_frames(self) -> list[bytes]:
+        """Every frame kept by keep_frames() since the last call, oldest first."""
+        frames = self._frames
+        if not frames:
+            return []
+        return [frames.popleft() for _ in range(len(frames))]  # safe against the I/O thread
 
     # --- state -------------------------------------------------------------------------
     def counters(self) -> LinkCounters:
@@ -451,6 +504,7 @@ class Link:
             send_failures=n.get("send_failures", 0),
             io_errors=n.get("io_errors", 0),
             tx_dropped=sum(t.tx_dropped for t in self._transports),
+            undecoded=n.get("undecoded", 0),
         )
 
     @property
@@ -566,25 +620,36 @@ class Link:
         """Parse one read and queue its messages; how many were queued."""
         arrived_s, arrived_perf_s = time.time(), time.perf_counter()
         queued = 0
-        msgs = self._parser(index, key).parse_buffer(data) or []  # type: ignore[attr-defined]
+        tlog, framed = self._tlog, self._decode_names is not None and self._signing is None
+        if framed:  # accounted and logged there, every frame in order
+            msgs = self._frame(index, key, data)
+            tlog = None
+        else:
+            msgs = self._parser(index, key).parse_buffer(data) or []  # type: ignore[attr-defined]
+            if self._frames is not None:
+                self._frames.extend(bytes(m.get_msgbuf()) for m in msgs
+                                    if m.get_type() != "BAD_DATA")
         endpoint = self._transports[index].endpoint.url
         for msg in msgs:
-            if msg.get_type() == "BAD_DATA":
+            kind = msg.get_type()
+            if kind == "BAD_DATA":
                 self._count_bad(str(msg.reason))
                 continue
             # arrival stamps: _timestamp as pymavlink's own mavfile sets it (wall clock),
             # rx_perf_s for latencies measured from arrival, not from when it was read
             msg._timestamp = arrived_s
             msg.rx_perf_s = arrived_perf_s
-            system_id, component_id, seq, _ = message_source(msg)
-            self._peers.account((system_id, component_id), seq, endpoint)
-            if msg.get_type() == "HEARTBEAT":
-                self._peers.heartbeat((system_id, component_id), msg.type, msg.autopilot)
+            if not framed:
+                system_id, component_id, seq, _ = message_source(msg)
+                self._peers.account((system_id, component_id), seq, endpoint)
+            if kind == "HEARTBEAT":
+                self._peers.heartbeat((msg.get_srcSystem(), msg.get_srcComponent()),
+                                      msg.type, msg.autopilot)
             with self._count_lock:
                 self._n["received"] += 1
-            if self._tlog is not None:
-                self._tlog.write(bytes(msg.get_msgbuf()), min(index, SENT_CHANNEL - 1))
-            responder = self._responders.get(msg.get_type())
+            if tlog is not None:
+                tlog.write(bytes(msg.get_msgbuf()), min(index, SENT_CHANNEL - 1))
+            responder = self._responders.get(kind)
             if responder is not None:
                 responder(msg)
                 continue
@@ -599,6 +664,44 @@ class Link:
                 sub._offer(msg)
             queued += 1
         return queued
+
+    def _frame(self, index: int, key: object, data: bytes) -> list[Message]:
+        """decode_only(): the decoded messages of one read. Every good frame is accounted
+        to its peer, logged and kept here, in order; the undecoded ones also counted
+        (mavlink_bridge.framing)."""
+        framer = self._framers.get((index, key))
+        if framer is None:
+            if len(self._framers) >= _MAX_PARSERS:
+                self._framers.pop(next(iter(self._framers)))
+            framer = Framer(self._parser(index, key), self._decode_ids)
+            self._framers[(index, key)] = framer
+        msgs: list[Message] = []
+        frames, tlog = self._frames, self._tlog
+        skipped = 0
+        endpoint = ""
+        for msg_id, frame, msg in framer.feed(data):
+            if msg_id == "bad":
+                self._count_bad(frame)  # type: ignore[arg-type]
+                continue
+            if frames is not None:
+                frames.append(frame)  # type: ignore[arg-type]
+            if tlog is not None:
+                tlog.write(frame, min(index, SENT_CHANNEL - 1))  # type: ignore[arg-type]
+            if frame[0] == 0xFD:  # type: ignore[index]
+                src, seq = (frame[5], frame[6]), frame[4]  # type: ignore[index]
+            else:
+                src, seq = (frame[3], frame[4]), frame[2]  # type: ignore[index]
+            endpoint = endpoint or self._transports[index].endpoint.url
+            self._peers.account(src, seq, endpoint)
+            if msg is not None:
+                msgs.append(msg)
+            else:
+                skipped += 1
+        if skipped:
+            with self._count_lock:
+                self._n["received"] += skipped
+                self._n["undecoded"] += skipped
+        return msgs
 
     def _count_bad(self, reason: str) -> None:
         if "CRC" in reason:

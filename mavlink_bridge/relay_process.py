@@ -80,6 +80,7 @@ class RelayProcess:
         self.skipped = 0  # samples not handed over: no subscriber for their key
         self._skip: set[str] = set()  # keys the child says nobody subscribes to
         self._mavlink_keys: dict[tuple[int, int, str], str] = {}
+        self._frame_keys: dict[tuple[int, int, int], str] = {}
         self._answers = b""  # the child's lines not yet read to their end
         self._batch: list[tuple[int, Any]] = []
         self._pending = b""
@@ -143,6 +144,24 @@ class RelayProcess:
                 self.skipped += 1
                 return
         self._add((_FRAME, bytes(msg.get_msgbuf())))
+
+    def publish_frame(self, frame: bytes) -> None:
+        """Queue a received frame as it came (MAVLink 1 or 2 bytes): publish_message
+        without a decoded message (the child decodes it)."""
+        if self._skip:
+            if frame[0] == 0xFD:
+                src = (frame[5], frame[6], frame[7] | frame[8] << 8 | frame[9] << 16)
+            else:
+                src = (frame[3], frame[4], frame[5])
+            key = self._frame_keys.get(src)
+            if key is None:
+                cls = ids.dialect.mavlink_map.get(src[2])
+                name = cls.msgname if cls is not None else f"UNKNOWN_{src[2]}"
+                key = self._frame_keys[src] = keys.mavlink_key(src[0], src[1], name)
+            if key in self._skip:
+                self.skipped += 1
+                return
+        self._add((_FRAME, frame))
 
     def publish_mavlink(self, msg_dict: Mapping[str, Any]) -> None:
         """Queue a mavlink-server shaped dict (as Relay.publish_mavlink)."""

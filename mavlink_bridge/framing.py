@@ -1,0 +1,96 @@
+"""MAVLink frames cut from a byte stream, decoded only when someone reads them.
+
+pymavlink's parser decodes every frame it finds: header, checksum, payload unpacking,
+field reordering and a message object, some tens of microseconds each in CPython. A
+companion reads a few message types of the dozen an autopilot streams; `Framer` cuts
+the frames itself (MAVLink 1 and 2, unsigned), checks the checksum of every one (so bad
+frames are counted as before and the stream resynchronises after noise), and hands only
+the frames whose id is in `wanted` to pymavlink's own decode: those messages are the
+very objects pymavlink's parser would have made. Signed links are not for it: a
+signature must be checked before anything of a frame is believed (mavlink_bridge.link
+then keeps pymavlink's parser); on an unsigned link a signed frame is taken unchecked,
+as pymavlink takes it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+from mavlink_bridge import ids
+from mavlink_bridge.messages import Message
+
+try:  # pymavlink uses the same when it is installed
+    from fastcrc.crc16 import mcrf4xx as _crc16
+except ImportError:  # pragma: no cover - fastcrc is a dependency of pymavlink's fast path
+    _crc16 = None
+
+_V2, _V1 = 0xFD, 0xFE
+_SIGNED = 0x01
+_MAX_BUFFER = 1 << 16
+_CRC_EXTRA = {msg_id: cls.crc_extra for msg_id, cls in ids.dialect.mavlink_map.items()}
+
+
+def _crc(data: bytes) -> int:
+    if _crc16 is not None:
+        return _crc16(data)
+    return ids.dialect.x25crc(data).crc  # pragma: no cover
+
+
+class Framer:
+    """One stream's frames (a UDP peer, a TCP connection, a serial port).
+
+    feed(data) yields, per frame in order: (msg_id, frame, message), the message being
+    pymavlink's decode when msg_id is wanted (None otherwise); and ("bad", reason,
+    None) for a bad checksum or bytes that are no frame, as pymavlink's BAD_DATA
+    reasons ("invalid MAVLink CRC", "Bad prefix").
+    """
+
+    def __init__(self, parser: object, wanted: frozenset[int]) -> None:
+        self._parser = parser
+        self.wanted = wanted
+        self._buf = b""
+
+    def feed(self, data: bytes) -> Iterator[tuple[int | str, bytes | str, Message | None]]:
+        buf = self._buf + data if self._buf else data
+        n, i = len(buf), 0
+        wanted, decode = self.wanted, self._parser.decode  # type: ignore[attr-defined]
+        while i < n:
+            magic = buf[i]
+            if magic == _V2:
+                if n - i < 10:
+                    break
+                # a signed frame on a link without a key: accepted unchecked, as pymavlink
+                sig = 13 if buf[i + 2] & _SIGNED else 0
+                end = i + 12 + buf[i + 1] + sig
+                msg_id = buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16
+            elif magic == _V1:
+                if n - i < 6:
+                    break
+                end = i + 8 + buf[i + 1]
+                msg_id, sig = buf[i + 5], 0
+            else:
+                j = i + 1
+                while j < n and buf[j] != _V2 and buf[j] != _V1:
+                    j += 1
+                yield "bad", "Bad prefix", None
+                i = j
+                continue
+            if end > n:
+                break
+            frame = buf[i:end]
+            i = end
+            if msg_id in wanted:
+                try:
+                    yield msg_id, frame, decode(bytearray(frame))
+                except ids.dialect.MAVError as exc:
+                    yield "bad", str(exc), None
+                continue
+            extra = _CRC_EXTRA.get(msg_id)
+            crc_at = len(frame) - 2 - sig
+            if extra is not None and _crc(frame[1:crc_at] + bytes((extra,))) != (
+                    frame[crc_at] | frame[crc_at + 1] << 8):
+                yield "bad", f"invalid MAVLink CRC in msgID {msg_id}", None
+                continue
+            yield msg_id, frame, None
+        rest = buf[i:]
+        self._buf = rest[-_MAX_BUFFER:] if len(rest) > _MAX_BUFFER else rest
