@@ -9,6 +9,8 @@ flight, so the steady-state cost of a step is
 
     (CPU of the long flight - CPU of the short one) / (steps flown more),
 
+at real time (SPEEDUP),
+
 and the same over the telemetry messages received more (the companion's "link totals"
 log line). Short and long flights alternate in one run, repeated N times; each figure
 is the median of the N differences, also as a ratio to a bare RK4 step of the
@@ -31,9 +33,11 @@ from pathlib import Path
 
 from fwuav_tools.bench_zenoh import _free_port, two_cores
 
-SPEEDUP = 10.0
-SHORT_S, LONG_S = 10.0, 70.0
-"""Vehicle seconds of the flight pair: 6000 control steps apart at 100 Hz."""
+SPEEDUP = 1.0
+"""Real time, as a vehicle flies: faster, the companion wakes to warmer caches and
+fewer idle periods, and a step costs it about half (a figure for no board)."""
+SHORT_S, LONG_S = 5.0, 25.0
+"""Vehicle seconds of the flight pair: 2000 control steps apart at 100 Hz."""
 _RECEIVED = re.compile(r"link totals: received (\d+)")
 
 
@@ -129,3 +133,68 @@ def bench_companion(repeats: int, *, short_s: float = SHORT_S, long_s: float = L
             "rmse_m": round(statistics.median(r["rmse_m"] for r in rows), 4),
         }
     return out
+
+
+FLOOR_STREAMS = {"LOCAL_POSITION_NED": 100.0, "VFR_HUD": 100.0, "GLOBAL_POSITION_INT": 0.0,
+                 "GPS_RAW_INT": 0.0, "ATTITUDE_TARGET": 0.0, "POSITION_TARGET_LOCAL_NED": 0.0,
+                 "SYS_STATUS": 0.0, "SYSTEM_TIME": 0.0, "EXTENDED_SYS_STATE": 0.0}
+"""The streams as fw-companion leaves them (attitude setpoints, Zenoh off)."""
+
+
+def floor_main(port: int, steps: int) -> float:
+    """The least a Python companion can do per step: wait for the datagram, cut its
+    frames and decode what it reads (mavlink_bridge.framing, as fw-companion), pack and
+    send one SET_ATTITUDE_TARGET; no controller, no bookkeeping. CPU us per step."""
+    from mavlink_bridge import ids
+    from mavlink_bridge.framing import Framer
+
+    d = ids.dialect
+    mav = d.MAVLink(None, 1, 191)
+    wanted = frozenset(ids.message_id(n) for n in ("HEARTBEAT", "ATTITUDE",
+                                                    "LOCAL_POSITION_NED", "VFR_HUD"))
+    framer = Framer(d.MAVLink(None), wanted)
+    tick = ids.message_id("LOCAL_POSITION_NED")
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", port))
+        _, addr = sock.recvfrom(65536)
+        for name, hz in FLOOR_STREAMS.items():
+            cmd = d.MAVLink_command_long_message(1, 1, ids.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                                 ids.message_id(name),
+                                                 -1.0 if hz == 0 else 1e6 / hz, 0, 0, 0, 0, 0)
+            sock.sendto(cmd.pack(mav), addr)
+        n, t0 = -200, 0.0  # 2 s to settle first
+        q = [1.0, 0.0, 0.0, 0.0]
+        while n < steps:
+            for msg_id, _frame, msg in framer.feed(sock.recv(65536)):
+                if msg_id == tick and msg is not None:
+                    n += 1
+                    if n == 0:
+                        t0 = time.process_time()
+                    sp = d.MAVLink_set_attitude_target_message(
+                        msg.time_boot_ms, 1, 1, 7, q, 0.0, 0.0, 0.0, 0.5)
+                    sock.sendto(sp.pack(mav), addr)
+        return (time.process_time() - t0) / steps * 1e6
+
+
+def floor_cpu(steps: int = 2000, speedup: float = SPEEDUP) -> float:
+    """floor_main against fw-sim, both pinned as the flights are: CPU us per step."""
+    udp = _free_port(socket.SOCK_DGRAM)
+    cores = two_cores()
+    pin = "" if cores is None else f"os.sched_setaffinity(0, {{{cores[0]}}}); "
+    sim_args = ["--out", f"udpout:127.0.0.1:{udp}", "--tcp",
+                f"127.0.0.1:{_free_port(socket.SOCK_STREAM)}", "--speedup", f"{speedup:g}"]
+    sim = subprocess.Popen(
+        [sys.executable, "-c", f"import os, sys; {pin}from sim_vehicle.cli import main; "
+         f"sys.exit(main({sim_args!r}))"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    pin2 = "" if cores is None else f"os.sched_setaffinity(0, {{{cores[1]}}}); "
+    try:
+        out = subprocess.run(
+            [sys.executable, "-c", f"import os; {pin2}from fwuav_tools.bench_companion "
+             f"import floor_main; print(floor_main({udp}, {steps}))"],
+            capture_output=True, text=True, timeout=steps / 100.0 / speedup + 60.0,
+            check=True)
+    finally:
+        sim.terminate()
+        sim.wait(10)
+    return float(out.stdout.strip())

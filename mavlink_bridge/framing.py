@@ -28,6 +28,50 @@ _V2, _V1 = 0xFD, 0xFE
 _SIGNED = 0x01
 _MAX_BUFFER = 1 << 16
 _CRC_EXTRA = {msg_id: cls.crc_extra for msg_id, cls in ids.dialect.mavlink_map.items()}
+_EXTRA_BYTE = {msg_id: bytes((extra,)) for msg_id, extra in _CRC_EXTRA.items()}
+
+
+def _plain(cls: type) -> bool:
+    """No arrays and no strings: pymavlink's decode is then unpack, reorder, construct."""
+    return sum(cls.lengths) == len(cls.lengths) and "char" not in cls.fieldtypes
+
+
+def _template(cls: type) -> dict[str, object]:
+    """The attributes pymavlink's constructor gives every message of cls but its fields
+    (and the header, buffer, payload and checksum that decode sets)."""
+    made = vars(cls(*[0] * len(cls.fieldnames)))
+    return {k: v for k, v in made.items() if k.startswith("_")}
+
+
+_PLAIN = {msg_id: (cls, cls.unpacker, tuple(cls.orders), cls.unpacker.size,
+                   tuple(cls.fieldnames), _template(cls))
+          for msg_id, cls in ids.dialect.mavlink_map.items() if _plain(cls)}
+_Header = ids.dialect.MAVLink_header
+_new = object.__new__
+
+
+def decode_plain(frame: bytes, msg_id: int) -> Message:
+    """pymavlink's MAVLink.decode of an unsigned MAVLink 2 frame of a _PLAIN message,
+    without its generic steps: the same object, field for field (MAVError on a bad
+    checksum, as pymavlink)."""
+    cls, unpacker, order, size, names, template = _PLAIN[msg_id]
+    crc = frame[-2] | frame[-1] << 8
+    if _crc(frame[1:-2] + _EXTRA_BYTE[msg_id]) != crc:
+        raise ids.dialect.MAVError(f"invalid MAVLink CRC in msgID {msg_id} 0x{crc:04x}")
+    payload = frame[10:-2]
+    if len(payload) != size:  # MAVLink 2 trims trailing zeros; longer: extensions unknown
+        payload = (payload + bytes(size - len(payload)))[:size]
+    t = unpacker.unpack(payload)
+    msg = _new(cls)  # what cls(*fields) makes, without its two layers of __init__
+    fields = msg.__dict__
+    fields.update(template)
+    fields.update(zip(names, [t[i] for i in order]))
+    fields["_msgbuf"] = buf = bytearray(frame)
+    fields["_payload"] = buf[6:-2]  # pymavlink's own slice (from byte 6, for MAVLink 1)
+    fields["_crc"] = crc
+    fields["_header"] = _Header(msg_id, frame[2], frame[3], frame[1], frame[4], frame[5],
+                                frame[6])
+    return msg
 
 
 def _crc(data: bytes) -> int:
@@ -81,7 +125,10 @@ class Framer:
             i = end
             if msg_id in wanted:
                 try:
-                    yield msg_id, frame, decode(bytearray(frame))
+                    if magic == _V2 and not sig and msg_id in _PLAIN:
+                        yield msg_id, frame, decode_plain(frame, msg_id)
+                    else:
+                        yield msg_id, frame, decode(bytearray(frame))
                 except ids.dialect.MAVError as exc:
                     yield "bad", str(exc), None
                 continue

@@ -1,0 +1,120 @@
+"""The message-id filter in front of pymavlink's decode (mavlink_bridge.framing and
+Link.decode_only): undecoded frames are counted, decoded ones are pymavlink's own."""
+
+from __future__ import annotations
+
+import random
+
+import pytest
+
+from mavlink_bridge import ids
+from mavlink_bridge.framing import Framer, decode_plain
+from mavlink_bridge.telemetry import telemetry_messages
+from mavlink_bridge.vocabulary import VehicleState
+from tests.bridge_support import wait_until
+
+D = ids.dialect
+STATE = VehicleState(time_s=12.34, north_m=1.5, east_m=-2.25, down_m=-100.0, vn_mps=20.0,
+                     ve_mps=1.0, vd_mps=-0.5, roll_rad=0.1, pitch_rad=0.05, yaw_rad=0.3,
+                     p_radps=0.01, q_radps=-0.02, r_radps=0.03, airspeed_mps=20.5,
+                     wind_n_mps=1.0, wind_e_mps=-0.5, wind_d_mps=0.0)
+WANTED = ("HEARTBEAT", "ATTITUDE", "LOCAL_POSITION_NED", "STATUSTEXT", "COMMAND_ACK")
+
+
+def _messages() -> list:
+    return [*telemetry_messages(STATE), D.MAVLink_heartbeat_message(1, 12, 81, 0, 4, 3),
+            D.MAVLink_statustext_message(4, b"mode OFFBOARD"),
+            D.MAVLink_command_ack_message(511, 0), D.MAVLink_sys_status_message(*[7] * 13)]
+
+
+def _frames(n: int, system: int = 1) -> list[bytes]:
+    mav = D.MAVLink(None, system, 1)
+    out = []
+    for _ in range(n):
+        for msg in _messages():
+            out.append(bytes(msg.pack(mav)))
+    return out
+
+
+def _same(a: object, b: object) -> bool:
+    """Same type, fields, header, buffer (the link's arrival stamps aside)."""
+    da, db = ({k: v for k, v in vars(m).items() if k not in ("_timestamp", "rx_perf_s")}
+              for m in (a, b))
+    return (type(a) is type(b) and vars(da.pop("_header")) == vars(db.pop("_header"))
+            and da == db)
+
+
+def test_framer_decodes_wanted_ids_as_pymavlink_and_passes_the_rest_raw():
+    frames = _frames(40)
+    wanted = frozenset(ids.message_id(n) for n in WANTED)
+    framer = Framer(D.MAVLink(None), wanted)
+    data, got, i = b"".join(frames), [], 0
+    rng = random.Random(7)
+    while i < len(data):  # cut anywhere, as a serial port or a TCP stream reads
+        j = i + rng.randint(1, 120)
+        got += list(framer.feed(data[i:j]))
+        i = j
+    assert [frame for _, frame, _ in got] == frames
+    reference = D.MAVLink(None)
+    for msg_id, frame, msg in got:
+        if msg_id in wanted:
+            assert msg is not None and _same(msg, reference.decode(bytearray(frame)))
+        else:
+            assert msg is None
+
+
+@pytest.mark.parametrize("name", ["ATTITUDE", "LOCAL_POSITION_NED", "VFR_HUD", "WIND_COV",
+                                  "HEARTBEAT", "COMMAND_ACK"])
+def test_plain_decode_is_pymavlink_decode(name):
+    frame = next(f for f in _frames(1) if f[7] == ids.message_id(name))
+    assert _same(decode_plain(frame, ids.message_id(name)), D.MAVLink(None).decode(
+        bytearray(frame)))
+
+
+def test_framer_counts_bad_checksums_and_noise_and_resynchronises():
+    frames = _frames(2)
+    bad = bytearray(frames[1])
+    bad[12] ^= 0xFF  # a payload byte: the checksum no longer matches
+    data = b"\x00\x11" + frames[0] + bytes(bad) + b"\x55" + b"".join(frames[2:])
+    framer = Framer(D.MAVLink(None), frozenset({ids.message_id("ATTITUDE")}))
+    got = list(framer.feed(data))
+    reasons = [frame for kind, frame, _ in got if kind == "bad"]
+    assert len(reasons) == 3 and sum("CRC" in r for r in reasons) == 1
+    assert [f for kind, f, _ in got if kind != "bad"] == [frames[0], *frames[2:]]
+
+
+def test_link_decode_only_counts_what_it_does_not_decode(pool):
+    vehicle, port = pool.listener(heartbeat=None)
+    sender = pool.open(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1,
+                       heartbeat=None)
+    vehicle.decode_only(["ATTITUDE", "LOCAL_POSITION_NED"])
+    vehicle.keep_frames(1000)
+    msgs = _messages()
+    for msg in msgs:
+        sender.send(msg)
+    assert wait_until(lambda: vehicle.counters().received == len(msgs))
+    got = vehicle.drain()
+    # HEARTBEAT is always decoded (the peer table needs it)
+    assert [m.get_type() for m in got] == ["ATTITUDE", "LOCAL_POSITION_NED", "HEARTBEAT"]
+    counters = vehicle.counters()
+    assert counters.undecoded == len(msgs) - 3 and counters.lost == 0
+    frames = vehicle.drain_frames()
+    assert len(frames) == len(msgs)
+    reference = D.MAVLink(None)
+    for msg in got:
+        assert _same(msg, reference.decode(bytearray(bytes(msg.get_msgbuf()))))
+    assert vehicle.peer(1, 1) is not None and vehicle.peer(1, 1).received == len(msgs)
+    vehicle.decode_only(None)  # back to decoding everything
+    sender.send(msgs[1])
+    assert wait_until(lambda: any(m.get_type() == "GLOBAL_POSITION_INT"
+                                  for m in vehicle.drain()))
+
+
+def test_subscriptions_and_responders_are_always_decoded(pool):
+    vehicle, port = pool.listener(heartbeat=None)
+    sender = pool.open(f"udpout:127.0.0.1:{port}", heartbeat=None)
+    vehicle.decode_only(["ATTITUDE"])
+    with vehicle.subscribe("COMMAND_ACK") as acks:
+        sender.send(D.MAVLink_command_ack_message(511, 0))
+        assert wait_until(lambda: vehicle.counters().received == 1)
+        assert acks.get(1.0) is not None
