@@ -167,6 +167,7 @@ class Link:
         send_delay_s: float = 0.0,
     ) -> None:
         self._transports = transports
+        self._endpoint_urls = [t.endpoint.url for t in transports]  # a property: built per call
         self._delay = (DelayLine(send_delay_s, self._write_now, "mavlink-delay")
                        if send_delay_s > 0 else None)
         self.source_system, self.source_component = ident
@@ -629,7 +630,7 @@ class Link:
             if self._frames is not None:
                 self._frames.extend(bytes(m.get_msgbuf()) for m in msgs
                                     if m.get_type() != "BAD_DATA")
-        endpoint = self._transports[index].endpoint.url
+        endpoint = self._endpoint_urls[index]
         for msg in msgs:
             kind = msg.get_type()
             if kind == "BAD_DATA":
@@ -678,7 +679,7 @@ class Link:
         msgs: list[Message] = []
         frames, tlog = self._frames, self._tlog
         skipped = 0
-        endpoint = ""
+        endpoint = self._endpoint_urls[index]
         for msg_id, frame, msg in framer.feed(data):
             if msg_id == "bad":
                 self._count_bad(frame)  # type: ignore[arg-type]
@@ -691,7 +692,6 @@ class Link:
                 src, seq = (frame[5], frame[6]), frame[4]  # type: ignore[index]
             else:
                 src, seq = (frame[3], frame[4]), frame[2]  # type: ignore[index]
-            endpoint = endpoint or self._transports[index].endpoint.url
             self._peers.account(src, seq, endpoint)
             if msg is not None:
                 msgs.append(msg)
