@@ -11,7 +11,8 @@ Phases:
    firmware's (mavlink_bridge.autopilots) and must be one it flies;
 3. ask for LOCAL_POSITION_NED (and VFR_HUD where the airspeed is read every sample) at
    `telemetry_rate_hz` (100 Hz: the controller steps every 10 ms of vehicle time, as in
-   the in-process flight);
+   the in-process flight), and stop the UNREAD_STREAMS on this link (unless the telemetry
+   is republished); the link decodes only READ_MESSAGES, and counts the rest;
 4. the pre-engage checks (companion.engage): fresh heartbeat, armed, airborne, fresh
    position, a mode the operator allows; a failure is EngageRefused, nothing commanded;
 5. take the control mode (OFFBOARD on PX4, GUIDED on ArduPlane): on PX4 after hold

@@ -90,7 +90,7 @@ def flight_cpu(workdir: Path, flight_s: float, *, zenoh: bool, speedup: float = 
     return {"cpu_s": user_s + sys_s, "sys_s": sys_s, "steps": float(data["steps"]),
             "received": float(received.group(1)) if received else float("nan"),
             "p99_us": float(data["latency_us_p99"]), "rmse_m": float(data["rmse_m"]),
-            "rmse_settled_m": float(data["rmse_settled_m"])}
+            "rmse_settled_m": float(data.get("rmse_settled_m") or "nan")}
 
 
 def _rk4_us() -> float:

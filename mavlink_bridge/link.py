@@ -21,6 +21,10 @@ then the GIL passing back to the waiting consumer), the larger part of the cost 
 small message in CPython. A sender packs a loop iteration's messages into one datagram
 with `with link.batch():`, as PX4 does, so its receiver wakes once per iteration.
 
+A consumer that reads a few message types says so with `decode_only(names)`: the other
+frames are cut, checksummed, counted and logged but never decoded (mavlink_bridge.framing),
+and `keep_frames()` hands the raw bytes of every frame to one that republishes them.
+
 Peers are tracked per (system id, component id) (mavlink_bridge.peers); one is alive
 while its last HEARTBEAT is younger than `heartbeat_timeout_s` (3 s). The .tlog holds
 both directions (mavlink_bridge.tlog), readable by pymavlink's mavlogdump.py.
