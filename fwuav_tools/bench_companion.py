@@ -101,8 +101,10 @@ def _rk4_us() -> float:
 
 def bench_companion(repeats: int, *, short_s: float = SHORT_S, long_s: float = LONG_S,
                     speedup: float = SPEEDUP,
-                    modes: tuple[str, ...] = ("zenoh_off", "zenoh_on")) -> dict[str, object]:
-    """The marginal CPU per control step and per message, per Zenoh mode (see above)."""
+                    modes: tuple[str, ...] = ("zenoh_off", "zenoh_on"),
+                    floor: bool = True) -> dict[str, object]:
+    """The marginal CPU per control step and per message, per Zenoh mode (see above);
+    with floor, also floor_cpu()'s bound (median of the repeats)."""
     runs: dict[str, list[dict[str, float]]] = {m: [] for m in modes}
     rk4: list[float] = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -118,6 +120,7 @@ def bench_companion(repeats: int, *, short_s: float = SHORT_S, long_s: float = L
                 runs[mode].append({"step_us": cpu_us / steps, "msg_us": cpu_us / msgs,
                                    "msgs_per_step": msgs / steps, "p99_us": long_["p99_us"],
                                    "rmse_m": long_["rmse_m"]})
+    floors = [floor_cpu(speedup=speedup) for _ in range(repeats)] if floor else []
     rk4_us = statistics.median(rk4)
     out: dict[str, object] = {"rk4_step_us": round(rk4_us, 2), "repeats": repeats,
                               "flights_s": f"{short_s:g}/{long_s:g}", "speedup": speedup}
@@ -133,6 +136,10 @@ def bench_companion(repeats: int, *, short_s: float = SHORT_S, long_s: float = L
             "latency_us_p99": round(statistics.median(r["p99_us"] for r in rows), 1),
             "rmse_m": round(statistics.median(r["rmse_m"] for r in rows), 4),
         }
+    if floors:
+        floor_us = statistics.median(floors)
+        out["floor"] = {"cpu_us_per_step": round(floor_us, 1),
+                        "rk4_steps_per_step": round(floor_us / rk4_us, 2)}
     return out
 
 

@@ -14,7 +14,8 @@ def test_companion_section_is_wired_and_opt_in():
 
 
 def test_a_small_flight_pair_gives_positive_figures():
-    out = bench_companion(1, short_s=2.0, long_s=6.0, speedup=4.0, modes=("zenoh_off",))
+    out = bench_companion(1, short_s=2.0, long_s=6.0, speedup=4.0, modes=("zenoh_off",),
+                          floor=False)
     assert out["rk4_step_us"] > 0 and out["repeats"] == 1
     row = out["zenoh_off"]
     for key in ("cpu_us_per_step", "rk4_steps_per_step", "cpu_us_per_message",
