@@ -11,8 +11,8 @@ Phases:
    firmware's (mavlink_bridge.autopilots) and must be one it flies;
 3. ask for LOCAL_POSITION_NED (and VFR_HUD where the airspeed is read every sample) at
    `telemetry_rate_hz` (100 Hz: the controller steps every 10 ms of vehicle time, as in
-   the in-process flight), and stop the UNREAD_STREAMS on this link (unless the telemetry
-   is republished); the link decodes only READ_MESSAGES, and counts the rest;
+   the in-process flight), and with `stop_unread_streams` stop the UNREAD_STREAMS on this
+   link; the link decodes only READ_MESSAGES, and counts the rest;
 4. the pre-engage checks (companion.engage): fresh heartbeat, armed, airborne, fresh
    position, a mode the operator allows; a failure is EngageRefused, nothing commanded;
 5. take the control mode (OFFBOARD on PX4, GUIDED on ArduPlane): on PX4 after hold
@@ -217,9 +217,10 @@ class SessionConfig:
     on: counted as stale (and missed)."""
     timesync_period_s: float = 0.5
     """Wall seconds between two TIMESYNC requests."""
-    stop_unread_streams: bool | None = None
+    stop_unread_streams: bool | None = False
     """Stop the UNREAD_STREAMS on this link (with the stream requests); None: unless an
-    on_frame observer republishes the telemetry (the Zenoh relay)."""
+    on_frame observer republishes the telemetry (the Zenoh relay). Off by default until
+    the CLI offers it: the stream requests a flight sends are part of its contract."""
 
     def __post_init__(self) -> None:
         if self.autopilot not in AUTOPILOT_CHOICES:
