@@ -157,7 +157,7 @@ STATUS_MESSAGES = frozenset(("HEARTBEAT", "COMMAND_ACK", "STATUSTEXT"))
 PROGRESS_EVERY_S = 10.0
 """Vehicle seconds between two progress lines in the log."""
 LINK_PROBLEMS = ("bad_crc", "bad_signature", "bad_data", "lost", "dropped", "send_failures",
-                 "io_errors")
+                 "io_errors", "spoofed")
 """Link counters that are logged (once each, then counted) as soon as they move."""
 log = logging.getLogger("fw-companion")
 _POLL_S = 0.05
@@ -533,6 +533,9 @@ class CompanionSession:
             if self.on_frame:
                 self.link.keep_frames(4096)
         with self.link.subscribe(TICK_MESSAGE, maxlen=256) as self._tick:
+            # the vehicle is who its first heartbeat came from: the same sysid from
+            # another address is a spoof, dropped and counted by the link
+            self.link.pin_sources()
             self._wait_heartbeat()
             self._choose_dialect()
             self._plan_bandwidth()

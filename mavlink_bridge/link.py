@@ -85,6 +85,8 @@ BATCH_BYTES = 1400
 """Largest write of a batch(): one UDP datagram within a 1500-byte Ethernet MTU with
 room for IP/UDP headers and tunnels (a MAVLink 2 frame is at most 280 bytes)."""
 _MAX_PARSERS = 256
+PIN_EXPIRY_S = 3.0
+"""A pinned system's address is forgotten after this long without a frame from it."""
 _MAINTAIN_S = 0.1
 _MAX_WAIT_S = 0.2
 
@@ -111,6 +113,8 @@ class LinkCounters:
     """Frames a serial endpoint dropped because its transmit buffer was full: more was
     sent than baud / 10 bytes/s carries (mavlink_bridge.uart)."""
     undecoded: int = 0
+    spoofed: int = 0
+    """Frames claiming a pinned system from another address (pin_sources())."""
     """Good frames received (and counted in `received`) but not decoded: their type is
     outside Link.decode_only()."""
 
@@ -191,6 +195,8 @@ class Link:
         self._parsers: dict[tuple[int, object], object] = {}
         self._framers: dict[tuple[int, object], Framer] = {}
         self._decode_names: frozenset[str] | None = None  # None: decode every frame
+        self._pins: dict[tuple[int, int], list] | None = None  # pin_sources()
+        self._pin_expiry_s = PIN_EXPIRY_S
         self._decode_ids: frozenset[int] = frozenset()
         self._frames: collections.deque[bytes] | None = None
         self._n = collections.Counter[str]()
@@ -450,6 +456,45 @@ class Link:
             self._subs = tuple(s for s in self._subs if s is not sub)
         self._update_decode()
 
+    def pin_sources(self, expiry_s: float = PIN_EXPIRY_S) -> None:
+        """From now on a system (sysid, compid) belongs to the address its first HEARTBEAT
+        came from: its frames from any other endpoint or address are dropped and counted
+        (`spoofed`), until the pinned address has been silent for expiry_s (a vehicle
+        that reconnects from a new port is then pinned again by its next HEARTBEAT).
+        Once a system is pinned, reads from addresses no pinned system uses are dropped
+        unparsed: a link with pins talks to those systems only (the companion's)."""
+        self._pins: dict[tuple[int, int], list] | None = {}
+        self._pin_expiry_s = expiry_s
+
+    def _foreign(self, index: int, key: object, now: float) -> bool:
+        """A read from an address no pinned system uses while every pin is fresh: dropped
+        unparsed and counted as spoofed (a flood from a stranger costs one check a
+        datagram, not a parse)."""
+        pins = self._pins
+        assert pins is not None
+        origin = (index, key)
+        for pinned, seen in pins.values():
+            if pinned == origin or now - seen > self._pin_expiry_s:
+                return False
+        with self._count_lock:
+            self._n["spoofed"] += 1
+        return True
+
+    def _spoofed(self, msg: Message, origin: tuple[int, object], now: float) -> bool:
+        """Whether msg claims a system pinned to another origin (see pin_sources)."""
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        pin = self._pins.get(src)  # type: ignore[union-attr]
+        if pin is not None and pin[0] == origin:
+            pin[1] = now
+            return False
+        if pin is None or now - pin[1] > self._pin_expiry_s:
+            if msg.get_type() == "HEARTBEAT":
+                self._pins[src] = [origin, now]  # type: ignore[index]
+            return False
+        with self._count_lock:
+            self._n["spoofed"] += 1
+        return True
+
     def decode_only(self, names: Sequence[str] | None) -> None:
         """From now on decode only frames of these message types (None: every frame).
 
@@ -510,6 +555,7 @@ class Link:
             io_errors=n.get("io_errors", 0),
             tx_dropped=sum(t.tx_dropped for t in self._transports),
             undecoded=n.get("undecoded", 0),
+            spoofed=n.get("spoofed", 0),
         )
 
     @property
@@ -624,6 +670,8 @@ class Link:
     def _feed(self, index: int, key: object, data: bytes) -> int:
         """Parse one read and queue its messages; how many were queued."""
         arrived_s, arrived_perf_s = time.time(), time.perf_counter()
+        if self._pins and self._foreign(index, key, arrived_perf_s):
+            return 0
         queued = 0
         tlog, framed = self._tlog, self._decode_names is not None and self._signing is None
         if framed:  # accounted and logged there, every frame in order
@@ -635,10 +683,13 @@ class Link:
                 self._frames.extend(bytes(m.get_msgbuf()) for m in msgs
                                     if m.get_type() != "BAD_DATA")
         endpoint = self._endpoint_urls[index]
+        pins = self._pins
         for msg in msgs:
             kind = msg.get_type()
             if kind == "BAD_DATA":
                 self._count_bad(str(msg.reason))
+                continue
+            if pins is not None and self._spoofed(msg, (index, key), arrived_perf_s):
                 continue
             # arrival stamps: _timestamp as pymavlink's own mavfile sets it (wall clock),
             # rx_perf_s for latencies measured from arrival, not from when it was read

@@ -167,6 +167,11 @@ def telemetry_messages(
     return msgs
 
 
+def _finite(*values: float) -> bool:
+    """All finite (one multiply-free pass: NaN and inf fail x - x == 0)."""
+    return all(v - v == 0.0 for v in values)
+
+
 def _is_vehicle_heartbeat(msg: Message) -> bool:
     return msg.type not in (ids.MAV_TYPE_GCS, ids.MAV_TYPE_ONBOARD_CONTROLLER) and (
         msg.autopilot != ids.MAV_AUTOPILOT_INVALID
@@ -189,6 +194,8 @@ class TelemetryDecoder:
         """Last VFR_HUD throttle, 0..1."""
         self.ticks = self.duplicates = self.ignored = self.waiting_for_attitude = 0
         self.stale_airspeed = 0
+        self.non_finite = 0
+        """LOCAL_POSITION_NED and ATTITUDE refused for a NaN or infinite field."""
         """Ticks whose state got NaN airspeed because the last VFR_HUD was too old."""
         self._airspeed_at_s: float | None = None  # tick time current when VFR_HUD came
         self._attitude: Message | None = None
@@ -216,7 +223,11 @@ class TelemetryDecoder:
         if kind == "LOCAL_POSITION_NED":
             return self._tick(msg)
         if kind == "ATTITUDE":
-            self._attitude = msg
+            if _finite(msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed,
+                       msg.yawspeed):
+                self._attitude = msg
+            else:
+                self.non_finite += 1
         elif kind == "VFR_HUD":
             self.airspeed_mps, self.throttle = float(msg.airspeed), msg.throttle / 100.0
             self._airspeed_at_s = (None if self._last_lpn_ms is None
@@ -232,6 +243,9 @@ class TelemetryDecoder:
     def _tick(self, lpn: Message) -> VehicleState | None:
         if lpn.time_boot_ms == self._last_lpn_ms:
             self.duplicates += 1
+            return None
+        if not _finite(lpn.x, lpn.y, lpn.z, lpn.vx, lpn.vy, lpn.vz):
+            self.non_finite += 1  # never a state a controller would fly
             return None
         att = self._attitude
         if att is None:

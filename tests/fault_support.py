@@ -147,14 +147,16 @@ class GroundStation:
 
 
 _TOTALS = re.compile(r"link totals: received (\d+), sent (\d+), bad crc (\d+), bad signature "
-                     r"(\d+), bad data (\d+), lost (\d+), dropped (\d+)")
+                     r"(\d+), bad data (\d+), lost (\d+), dropped (\d+), send failures "
+                     r"(\d+), io errors (\d+), spoofed (\d+)")
 
 
 def link_totals(stderr: str) -> dict[str, int]:
     """The companion's last 'link totals' log line as numbers."""
     found = _TOTALS.findall(stderr)
     assert found, "no link totals in the companion's log"
-    names = ("received", "sent", "bad_crc", "bad_signature", "bad_data", "lost", "dropped")
+    names = ("received", "sent", "bad_crc", "bad_signature", "bad_data", "lost", "dropped",
+             "send_failures", "io_errors", "spoofed")
     return dict(zip(names, map(int, found[-1])))
 
 

@@ -12,7 +12,6 @@ import contextlib
 import math
 import string
 
-import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -92,8 +91,6 @@ def test_finite_telemetry_gives_a_finite_state(att, pos, ms):
         "pitch_rad", "yaw_rad"))
 
 
-@pytest.mark.xfail(strict=True, reason="TelemetryDecoder builds a state from non-finite "
-                   "LOCAL_POSITION_NED / ATTITUDE fields (it must refuse and count them)")
 @SETTINGS
 @given(pos=st.lists(floats, min_size=6, max_size=6).filter(
     lambda v: not all(math.isfinite(x) for x in v)))
@@ -103,7 +100,7 @@ def test_non_finite_telemetry_never_becomes_a_state(pos):
     decoder.update(_from_vehicle(ids.dialect.MAVLink_attitude_message(1000, 0, 0, 0, 0, 0, 0)))
     state = decoder.update(_from_vehicle(
         ids.dialect.MAVLink_local_position_ned_message(1010, *pos)))
-    assert state is None
+    assert state is None and decoder.non_finite == 1
 
 
 text = st.text(alphabet=string.printable, max_size=400)
