@@ -132,6 +132,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-sample-age", type=_positive, default=0.5, metavar="S",
                    help="do not fly on a position sample older than S vehicle seconds "
                         "(TIMESYNC; default 0.5)")
+    p.add_argument("--predict", action="store_true",
+                   help="fly on the state predicted over the link's measured delay "
+                        "(TIMESYNC; leads over 20 ms) instead of each sample as it is; "
+                        "a probe, not the default (docs/faults.md)")
     p.add_argument("--fence", metavar="RADIUS_M[,ALT_MIN_M,ALT_MAX_M]",
                    help="the companion's own envelope: leaving RADIUS_M about where control "
                         "started, or the altitude band above home, ends the flight and "
@@ -222,6 +226,7 @@ def _flight_plan(args: argparse.Namespace) -> tuple[Controller, SegmentPath, Ses
               "timeout_s": args.timeout, "status_line": sys.stderr.isatty(),
               "dry_run": args.dry_run, "stream_requests": not args.no_stream_requests,
               "strict_rate": args.strict_rate, "max_sample_age_s": args.max_sample_age,
+              "predict": args.predict,
               "fence": None if args.fence is None else _flagged("--fence", Fence.parse,
                                                                 args.fence)}
     if args.rate is not None:

@@ -70,6 +70,7 @@ from companion.engage import (
 )
 from companion.flight_loop import DIVERGED_M, FlightLoop, FlightResult, TrackingSample, result_of
 from companion.missions import GeoTrajectory, resolve_trajectory
+from companion.prediction import lead_s, predict
 from companion.session_support import Background, StatusLine, StatusTexts, Tally
 from companion.setpoint_writers import (
     WRITERS,
@@ -152,6 +153,8 @@ type: HEARTBEAT, ATTITUDE, the position, VFR_HUD, WIND_COV, HOME_POSITION stay."
 UPLINKS = {"attitude": PX4_ATTITUDE_UPLINK, "path": PX4_PATH_UPLINK,
            "velocity": PX4_PATH_UPLINK, "guided": ARDUPLANE_GUIDED_UPLINK}
 """What each setpoint writer sends per control tick (for the link budget)."""
+LEAD_FILTER = 0.01
+"""Weight of each sample's lead in the filtered one (a time constant of ~100 samples)."""
 STATUS_MESSAGES = frozenset(("HEARTBEAT", "COMMAND_ACK", "STATUSTEXT"))
 """Taken before the samples of the batch they came in (the mode, who changed it, why)."""
 PROGRESS_EVERY_S = 10.0
@@ -226,6 +229,11 @@ class SessionConfig:
     """Wall seconds between two TIMESYNC requests."""
     fence: Fence | None = None
     """The companion's own envelope: leaving it ends the flight (handed back)."""
+    predict: bool = False
+    """Act on the state predicted over the link's measured delay (companion.prediction);
+    off by default: not adopted (docs/faults.md)."""
+    min_predict_lead_s: float = 0.02
+    """Vehicle seconds below which the delay is not predicted."""
     stop_unread_streams: bool | None = False
     """Stop the UNREAD_STREAMS on this link (with the stream requests); None: unless an
     on_frame observer republishes the telemetry (the Zenoh relay). Off by default until
@@ -307,6 +315,8 @@ class SessionOutcome:
     """Position samples older than max_sample_age_s, not flown on."""
     fence_breach: str = ""
     """How the flight left the --fence ('' when it did not)."""
+    predicted_samples: int = 0
+    """Samples flown on the state predicted over the link's delay."""
 
     @property
     def clean(self) -> bool:
@@ -368,6 +378,8 @@ class CompanionSession:
         self.sync = TimeSync()
         self._next_sync = 0.0
         self.stale_samples = 0
+        self.predicted_samples = 0
+        self._lead_s = 0.0
         self.stream_results: dict[str, CommandResult] = {}
 
     def stop(self) -> None:
@@ -845,7 +857,7 @@ class CompanionSession:
             dry_run=cfg.dry_run, would_refuse=self._would_refuse,
             control_rate_hz=self._rate_hz, bandwidth=self.bandwidth,
             timesync=self.sync.summary(), stale_samples=self.stale_samples,
-            fence_breach=self.fence_breach)
+            fence_breach=self.fence_breach, predicted_samples=self.predicted_samples)
 
     def _fly_samples(self, loop: FlightLoop, anchor: VehicleState, tally: Tally,
                      status: StatusLine, end_s: float) -> str:
@@ -868,11 +880,18 @@ class CompanionSession:
 
     def _step(self, loop: FlightLoop, state: VehicleState, t_rx: float,
               tally: Tally) -> None:
-        """The hot path: sample -> controller -> the dialect's setpoint out."""
-        command: GuidanceCommand = loop.command_for(state)  # type: ignore[assignment]
+        """The hot path: sample -> controller -> the dialect's setpoint out. Over a slow
+        link the controller acts on the state predicted for when the setpoint lands
+        (companion.prediction); the sample itself is what is scored."""
+        lead = self._lead(state, t_rx) if self.config.predict else 0.0
+        flown = predict(state, lead) if lead else state
+        command: GuidanceCommand = loop.command_for(  # type: ignore[assignment]
+            flown, state if lead else None)
         self._dry_time_s = state.time_s
+        if lead:
+            self.predicted_samples += 1
         try:
-            self.writer.write(state, command)  # type: ignore[union-attr]
+            self.writer.write(flown, command)  # type: ignore[union-attr]
         except SetpointRejected as exc:
             self._rejected_local += 1
             self._reason(f"not sent: {exc.reason}")
@@ -881,6 +900,19 @@ class CompanionSession:
         tally.add(state.time_s, latency_us)
         for observe in self.on_sample:
             observe(state, command, loop.last, latency_us)  # type: ignore[arg-type]
+
+    def _lead(self, state: VehicleState, t_rx: float) -> float:
+        """Vehicle seconds from this sample to its setpoint landing, by TIMESYNC (0 until
+        the estimate has settled, and for a lead too short to predict)."""
+        sync = self.sync
+        if len(sync.samples) < sync.best:
+            return 0.0
+        age = sync.age_s(round(state.time_s * 1000.0), t_rx)
+        raw = lead_s(age, sync.rtt_s, sync.rate_est, min_lead_s=0.0)
+        # filtered over ~1 s of samples: a jittering lead would make the predicted
+        # samples jump (and their times run backwards) from one step to the next
+        self._lead_s += LEAD_FILTER * (raw - self._lead_s)
+        return self._lead_s if self._lead_s >= self.config.min_predict_lead_s else 0.0
 
     def _why_stop(self, loop: FlightLoop, state: VehicleState) -> str:
         """Why the flight must end before this sample is flown ('' to go on)."""

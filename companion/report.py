@@ -30,7 +30,8 @@ rtt_median_s, rate, exchanges, age_median_s and age_p99_s of the position sample
 our wall seconds: times `rate` for vehicle seconds), stale_samples (older than
 --max-sample-age by TIMESYNC: not flown on), fence_breach (how the flight left the
 --fence, '' when it did not), latency_us_p99_per_minute (the latency's p99 over each
-minute of samples at 100 Hz).
+minute of samples at 100 Hz), predicted_samples (flown on the state predicted over the
+link's measured delay: companion/prediction.py).
 """
 
 from __future__ import annotations
@@ -103,6 +104,7 @@ class FlightReport:
     timesync: dict[str, float] | None = None
     stale_samples: int = 0
     fence_breach: str = ""
+    predicted_samples: int = 0
     latency_us_p99_per_minute: tuple[float, ...] = ()
     """p99 of the latency over each minute of vehicle time (a drift shows here)."""
     identified: dict[str, float] | None = None
@@ -171,6 +173,7 @@ def build_report(outcome: SessionOutcome, controller: str, trajectory: str,
         would_refuse=outcome.would_refuse, control_rate_hz=outcome.control_rate_hz,
         bandwidth=outcome.bandwidth, timesync=dict(outcome.timesync),
         stale_samples=outcome.stale_samples, fence_breach=outcome.fence_breach,
+        predicted_samples=outcome.predicted_samples,
         latency_us_p99_per_minute=tuple(
             median_p99(outcome.latencies_us[i:i + SAMPLES_PER_MINUTE])[1]
             for i in range(0, len(outcome.latencies_us), SAMPLES_PER_MINUTE)),
