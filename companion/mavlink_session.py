@@ -134,6 +134,9 @@ MODE_COMMANDS = (ids.MAV_CMD_DO_SET_MODE, ids.MAV_CMD_NAV_RETURN_TO_LAUNCH)
 GUIDED_COMMANDS = (ids.MAV_CMD_GUIDED_CHANGE_SPEED, ids.MAV_CMD_GUIDED_CHANGE_ALTITUDE,
                    ids.MAV_CMD_GUIDED_CHANGE_HEADING)
 NOT_SENT = "NOT_SENT"
+FRAMES_KEPT = 1 << 16
+"""Raw frames held for the on_frame observers between two polls: enough for the seconds
+a blocking exchange takes (stream requests, the mode command) at speed-up 20."""
 ORIGIN_MESSAGES = ("HOME_POSITION", "GPS_GLOBAL_ORIGIN")
 READ_MESSAGES = frozenset(("HEARTBEAT", "ATTITUDE", "LOCAL_POSITION_NED", "VFR_HUD",
                            "WIND_COV", "COMMAND_ACK", "STATUSTEXT", "TIMESYNC",
@@ -540,10 +543,12 @@ class CompanionSession:
     def run(self) -> SessionOutcome:
         """Fly the whole session; raises NoHeartbeat, EngageRefused, ControlTaken or
         Interrupted before control."""
-        if hasattr(self.link, "decode_only"):
+        # an on_message observer (the Zenoh relay) republishes every message: it needs
+        # them all decoded
+        if hasattr(self.link, "decode_only") and not self.on_message:
             self.link.decode_only(sorted(READ_MESSAGES))
             if self.on_frame:
-                self.link.keep_frames(4096)
+                self.link.keep_frames(FRAMES_KEPT)
         with self.link.subscribe(TICK_MESSAGE, maxlen=256) as self._tick:
             # the vehicle is who its first heartbeat came from: the same sysid from
             # another address is a spoof, dropped and counted by the link

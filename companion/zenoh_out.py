@@ -37,7 +37,7 @@ class ZenohTelemetry:
 
     def attach(self, session: object) -> None:
         """Register on a CompanionSession's on_message / on_sample / on_status lists."""
-        session.on_frame.append(self.on_frames)  # type: ignore[attr-defined]
+        session.on_message.append(self.on_message)  # type: ignore[attr-defined]
         session.on_sample.append(self.on_sample)  # type: ignore[attr-defined]
         session.on_status.append(self.on_status)  # type: ignore[attr-defined]
         self._link = session.link  # type: ignore[attr-defined]
@@ -52,6 +52,7 @@ class ZenohTelemetry:
         for frame in frames:
             if frame[5 if frame[0] == 0xFD else 3] == sysid:
                 publish(frame)
+        self.relay.hand_over()  # before the flight no sample hands them over
 
     def on_sample(self, state: VehicleState, command: Command, sample: LoopSample | None,
                   latency_us: float) -> None:

@@ -136,8 +136,9 @@ def test_ardupilot_guided_flight_matches_the_in_process_figure(speedup, tmp_path
     commands = {m["command"] for m in sent}
     assert commands == {43000, 43001, 43002}, commands
     assert rep["guided_commands"] == len(sent)
-    # deadbands: far fewer commands than three per step, none left stale > 0.5 s
-    assert rep["steps"] < len(sent) < 3 * rep["steps"]
+    # deadbands: far fewer commands than three per step, yet each axis at least every
+    # 0.5 s of the 160 s
+    assert 3 * 2 * 160 <= len(sent) < 3 * rep["steps"]
     assert mavlogdump(rep["tlog"], "SET_ATTITUDE_TARGET") == []
 
 
