@@ -15,3 +15,9 @@ def pool():
         yield p
     finally:
         p.close_all()
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Tests marked `cluster` run last: a Dask cluster leaves threads in this process
+    (its event loop, offload pools) that would take CPU from the real-time flights."""
+    items.sort(key=lambda item: item.get_closest_marker("cluster") is not None)

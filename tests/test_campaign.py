@@ -154,6 +154,7 @@ def test_summary_statistics() -> None:
     assert shares == {"a": 1 / 3, "mpc": 1 / 3, REIDENTIFIED: 2 / 3}
 
 
+@pytest.mark.cluster
 @pytest.mark.timeout(120)
 def test_a_small_campaign_on_a_local_cluster_is_reproducible_and_resumes(
         tmp_path, capsys) -> None:
