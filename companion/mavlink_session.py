@@ -976,13 +976,25 @@ class CompanionSession:
                             name.replace("_", " "), value, detail)
 
     def _hand_back(self, mode: str) -> str:
-        """Ask for the hand-back mode until accepted or the timeout; the last answer."""
+        """Ask for the hand-back mode until accepted or the timeout; the last answer.
+
+        While the vehicle is still in the companion's mode, PX4 needs setpoints until the
+        mode changes (else its loss failsafe acts first on a slow link): the hold keeps
+        streaming meanwhile, and stops the moment the mode is no longer ours."""
         deadline = time.monotonic() + self.config.timeout_s
         result = "TIMEOUT"
+        profile, writer = self.profile, self.writer
         while time.monotonic() < deadline:
-            answer = self._set_mode(mode, attempts=3, ack_timeout_s=0.3)
-            result = answer.name
-            if answer.accepted:
+            request = Background(lambda: self._set_mode(mode, attempts=3,
+                                                        ack_timeout_s=0.3))
+            while not request.done:
+                state = self._newest(0.02)
+                ours = self.status is not None and profile is not None and (
+                    self.status.mode == profile.control_mode)
+                if state is not None and ours and profile.setpoints_before_mode:
+                    self._guarded(writer.hold, state)  # type: ignore[union-attr]
+            result = request.result.name
+            if request.result.accepted:
                 break
             time.sleep(0.1)
         return result
