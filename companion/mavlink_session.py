@@ -661,10 +661,7 @@ class CompanionSession:
             self.controller = self._rebuild(rate_hz)
 
     def _request_streams(self) -> None:
-        assert self.writer is not None
-        fast_airspeed = self.writer.needs_airspeed or self.controller.reads_airspeed
-        names = STREAMED_MESSAGES + (AIRSPEED_STREAMS if fast_airspeed else ())
-        rates = dict.fromkeys(names, self._rate_hz)
+        rates = self._streams_wanted()
         self.stream_results = request_streams(self.link, rates, target=self.target)
         log.info("streams: %s", ", ".join(
             f"{n} {rates[n]:g} Hz {r.name}" for n, r in self.stream_results.items()))
