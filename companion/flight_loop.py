@@ -135,7 +135,8 @@ class FlightLoop:
                     ) -> GuidanceCommand:
         """The command for this sample, its scoring left for score_pending(): a loop
         that sends the command first keeps the scoring (the cross-track search, ~20 %
-        of a step) out of its latency."""
+        of a step) out of its latency. `truth` is scored against the reference at its
+        own time (a state predicted ahead is flown on the reference of its later time)."""
         self.score_pending()
         ref = self.trajectory.reference(state.time_s, self._preview_s)
         if not self._started:
@@ -143,8 +144,13 @@ class FlightLoop:
             self._started = True
         t0 = time.perf_counter()
         command = self.controller.step(state, ref)
-        self._pending = (state if truth is None else truth, ref,
-                         (time.perf_counter() - t0) * 1e6)
+        compute_us = (time.perf_counter() - t0) * 1e6
+        if truth is None:
+            self._pending = (state, ref, compute_us)
+        else:  # scored at its own time: a predicted state is flown at a later one
+            scored_ref = ref if truth.time_s == state.time_s else self.trajectory.reference(
+                truth.time_s, self._preview_s)
+            self._pending = (truth, scored_ref, compute_us)
         return command
 
     def score_pending(self) -> None:

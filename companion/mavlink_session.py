@@ -320,6 +320,9 @@ class SessionOutcome:
     """How the flight left the --fence ('' when it did not)."""
     predicted_samples: int = 0
     """Samples flown on the state predicted over the link's delay."""
+    reordered_samples: int = 0
+    """LOCAL_POSITION_NED or ATTITUDE older than one already taken (a reordering link):
+    not flown on."""
 
     @property
     def clean(self) -> bool:
@@ -397,14 +400,14 @@ class CompanionSession:
     def _poll(self, timeout_s: float) -> list[Message]:
         """What arrived, oldest first, as soon as it holds a position sample; after
         timeout_s (or stop()) whatever came, maybe nothing."""
-        now = time.monotonic()
-        deadline = now + timeout_s
-        if now >= self._next_sync and not self._stop.is_set():  # off the per-sample work
-            self._next_sync = now + self.config.timesync_period_s
-            self.sync.request(self.link)
+        deadline = time.monotonic() + timeout_s
         tick = self._tick
         msgs: list[Message] = []
         while True:
+            now = time.monotonic()
+            if now >= self._next_sync and not self._stop.is_set():  # also in a silence
+                self._next_sync = now + self.config.timesync_period_s
+                self.sync.request(self.link)
             got = self.link.drain()
             if self.on_frame:
                 frames = self.link.drain_frames()
@@ -427,13 +430,18 @@ class CompanionSession:
                     pass
 
     def _newest(self, timeout_s: float) -> VehicleState | None:
-        """The newest position sample within timeout_s (outside the flight: none is stepped)."""
-        newest = None
-        for msg in self._poll(timeout_s):
-            state = self._take(msg)
-            if state is not None:
-                newest, self._t_rx = state, _arrival(msg)
-        return newest
+        """The newest position sample within timeout_s (outside the flight: none is stepped).
+        A batch whose ticks give no state (duplicates, reordered) waits for the next."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            newest = None
+            for msg in self._poll(max(deadline - time.monotonic(), 0.0)):
+                state = self._take(msg)
+                if state is not None:
+                    newest, self._t_rx = state, _arrival(msg)
+            if (newest is not None or time.monotonic() >= deadline
+                    or self._stop.is_set()):
+                return newest
 
     def _samples(self, first: VehicleState, tally: Tally) -> Iterator[tuple[VehicleState,
                                                                           float]]:
@@ -811,6 +819,7 @@ class CompanionSession:
                  "vehicle time %.2f s", self.controller.name, cfg.duration_s, anchor.north_m,
                  anchor.east_m, math.degrees(anchor.course_rad), anchor.time_s)
         tally = Tally(anchor.time_s, self._period_s)
+        reordered_before = self.decoder.reordered
         ts = self.sync.summary()
         log.info("timesync: offset %.6f s, round trip %.2f ms, clock rate %.4f (%d exchanges)",
                  ts["offset_s"], ts["rtt_min_s"] * 1e3, ts["rate"], ts["exchanges"])
@@ -859,7 +868,8 @@ class CompanionSession:
             dry_run=cfg.dry_run, would_refuse=self._would_refuse,
             control_rate_hz=self._rate_hz, bandwidth=self.bandwidth,
             timesync=self.sync.summary(), stale_samples=self.stale_samples,
-            fence_breach=self.fence_breach, predicted_samples=self.predicted_samples)
+            fence_breach=self.fence_breach, predicted_samples=self.predicted_samples,
+            reordered_samples=self.decoder.reordered - reordered_before)
 
     def _fly_samples(self, loop: FlightLoop, anchor: VehicleState, tally: Tally,
                      status: StatusLine, end_s: float) -> str:

@@ -31,7 +31,8 @@ our wall seconds: times `rate` for vehicle seconds), stale_samples (older than
 --max-sample-age by TIMESYNC: not flown on), fence_breach (how the flight left the
 --fence, '' when it did not), latency_us_p99_per_minute (the latency's p99 over each
 minute of samples at 100 Hz), predicted_samples (flown on the state predicted over the
-link's measured delay: companion/prediction.py).
+link's measured delay: companion/prediction.py), reordered_samples (position samples
+or attitudes older than one already taken, from a link that reorders: not flown on).
 """
 
 from __future__ import annotations
@@ -105,6 +106,7 @@ class FlightReport:
     stale_samples: int = 0
     fence_breach: str = ""
     predicted_samples: int = 0
+    reordered_samples: int = 0
     latency_us_p99_per_minute: tuple[float, ...] = ()
     """p99 of the latency over each minute of vehicle time (a drift shows here)."""
     identified: dict[str, float] | None = None
@@ -128,7 +130,8 @@ class FlightReport:
             f"{self.end_reason}, hand-back {self.handback}\n"
             f"{scores}"
             f"  latency median {self.latency_us_median:.0f} us, p99 "
-            f"{self.latency_us_p99:.0f} us; steps {self.steps} ({self.late_samples} late), "
+            f"{self.latency_us_p99:.0f} us; steps {self.steps} ({self.late_samples} late"
+            f"{f', {self.reordered_samples} reordered' if self.reordered_samples else ''}), "
             f"missed {self.missed_steps}, rejected setpoints {self.rejected_setpoints}"
             f"{self._rate_text()}")
 
@@ -174,6 +177,7 @@ def build_report(outcome: SessionOutcome, controller: str, trajectory: str,
         bandwidth=outcome.bandwidth, timesync=dict(outcome.timesync),
         stale_samples=outcome.stale_samples, fence_breach=outcome.fence_breach,
         predicted_samples=outcome.predicted_samples,
+        reordered_samples=outcome.reordered_samples,
         latency_us_p99_per_minute=tuple(
             median_p99(outcome.latencies_us[i:i + SAMPLES_PER_MINUTE])[1]
             for i in range(0, len(outcome.latencies_us), SAMPLES_PER_MINUTE)),

@@ -8,6 +8,10 @@ An airspeed older than AIRSPEED_MAX_AGE_S of vehicle time is reported as NaN (co
 `stale_airspeed`): a law that reads it every sample then falls back to the ground speed
 instead of flying on a frozen value.
 Until the first ATTITUDE it returns None (a state without attitude is not flyable).
+A link that reorders (a radio retrying, a jittering delay) can deliver a tick older than
+one already taken: such a LOCAL_POSITION_NED or ATTITUDE is dropped and counted in
+`reordered`, so the clock of the states handed out never runs backwards. A jump back of
+more than RESTART_BACKWARDS_S is a restarted vehicle clock, taken as the new time.
 HEARTBEAT gives VehicleStatus (the mode in its firmware's names, armed, system status,
 heartbeat age).
 
@@ -36,6 +40,13 @@ EARTH_RADIUS_M = FLAT_EARTH_RADIUS_M
 AIRSPEED_MAX_AGE_S = 1.0
 """VFR_HUD carries no timestamp: its age is measured in position ticks' vehicle time."""
 _UINT16_MAX = 65535
+RESTART_BACKWARDS_S = 10.0
+"""A time_boot_ms this far behind the last one is a reboot, not a reordered frame."""
+
+
+def _older(ms: int, last_ms: int | None) -> bool:
+    """ms is behind last_ms by a reordering (not by a restart of the vehicle's clock)."""
+    return last_ms is not None and last_ms - RESTART_BACKWARDS_S * 1000.0 <= ms < last_ms
 
 
 @dataclass(frozen=True, slots=True)
@@ -194,9 +205,11 @@ class TelemetryDecoder:
         """Last VFR_HUD throttle, 0..1."""
         self.ticks = self.duplicates = self.ignored = self.waiting_for_attitude = 0
         self.stale_airspeed = 0
+        """Ticks whose state got NaN airspeed because the last VFR_HUD was too old."""
         self.non_finite = 0
         """LOCAL_POSITION_NED and ATTITUDE refused for a NaN or infinite field."""
-        """Ticks whose state got NaN airspeed because the last VFR_HUD was too old."""
+        self.reordered = 0
+        """LOCAL_POSITION_NED and ATTITUDE older than one already taken (not used)."""
         self._airspeed_at_s: float | None = None  # tick time current when VFR_HUD came
         self._attitude: Message | None = None
         self._wind = (NAN, NAN, NAN)
@@ -223,7 +236,10 @@ class TelemetryDecoder:
         if kind == "LOCAL_POSITION_NED":
             return self._tick(msg)
         if kind == "ATTITUDE":
-            if _finite(msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed,
+            att = self._attitude
+            if att is not None and _older(msg.time_boot_ms, att.time_boot_ms):
+                self.reordered += 1
+            elif _finite(msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed,
                        msg.yawspeed):
                 self._attitude = msg
             else:
@@ -243,6 +259,9 @@ class TelemetryDecoder:
     def _tick(self, lpn: Message) -> VehicleState | None:
         if lpn.time_boot_ms == self._last_lpn_ms:
             self.duplicates += 1
+            return None
+        if _older(lpn.time_boot_ms, self._last_lpn_ms):
+            self.reordered += 1
             return None
         if not _finite(lpn.x, lpn.y, lpn.z, lpn.vx, lpn.vy, lpn.vz):
             self.non_finite += 1  # never a state a controller would fly

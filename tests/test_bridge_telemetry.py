@@ -98,6 +98,28 @@ def test_no_state_before_attitude_and_duplicates_dropped():
     assert math.isnan(decoder.state.airspeed_mps)  # no VFR_HUD yet
 
 
+
+def test_an_older_tick_or_attitude_from_a_reordering_link_is_dropped_and_counted():
+    """Ticks 5 and 6 arrive as 6 then 5 (each with its attitude): 5 is not flown and
+    tick 6's attitude is kept; a jump back of more than 10 s is a restart, taken."""
+    decoder = TelemetryDecoder()
+    newer, older = circle_state(6), circle_state(5)
+    decoder.update(telemetry.attitude_message(newer))
+    assert decoder.update(telemetry.local_position_message(newer)).time_s == 0.06
+    decoder.update(telemetry.attitude_message(older))
+    assert decoder.update(telemetry.local_position_message(older)) is None
+    assert decoder.reordered == 2 and decoder.state.time_s == 0.06
+    then = circle_state(7)
+    decoder.update(telemetry.local_position_message(then))
+    assert decoder.state.yaw_rad == pytest.approx(newer.yaw_rad)  # 6's attitude, not 5's
+    assert newer.yaw_rad != pytest.approx(older.yaw_rad, abs=1e-9)
+    later = circle_state(2000)  # 20 s: a reboot back to 0.07 s is then taken
+    decoder.update(telemetry.attitude_message(later))
+    decoder.update(telemetry.local_position_message(later))
+    decoder.update(telemetry.attitude_message(then))
+    assert decoder.update(telemetry.local_position_message(then)).time_s == 0.07
+    assert decoder.reordered == 2
+
 def test_decoder_locks_onto_the_vehicle(pool):
     companion, port = pool.listener(source_component=191, heartbeat=None)
     vehicle = pool.open(f"udpout:127.0.0.1:{port}", source_system=1,

@@ -79,20 +79,19 @@ def test_under_loss_and_delay_the_flight_holds_without_a_failsafe(lossy_flight) 
         assert 0.17 <= loss <= 0.23, (d, counts[d])
     totals = link_totals(f["comp_err"])
     assert totals["lost"] > 0 and totals["bad_crc"] == 0
-    # about 80 % of the 4000 samples flown; none diverged
-    assert 0.7 * 4000 <= r["steps"] <= 0.9 * 4000
+    # about 80 % of the 4000 samples arrive; the jitter (+-20 ms on a 10 ms period) puts
+    # many behind a newer one: those are counted reordered and not flown
+    assert 0.7 * 4000 <= r["steps"] + r["reordered_samples"] <= 0.9 * 4000
+    assert r["reordered_samples"] > 0.1 * 4000
     assert r["max_err_m"] < 10.0
     assert r["rmse_settled_m"] < 1.0
     print(f"loss 20 %, delay 50+-20 ms: RMSE after 20 s {r['rmse_settled_m']:.3f} m, "
           f"whole {r['rmse_m']:.3f} m, max {r['max_err_m']:.3f} m, steps {r['steps']}, "
+          f"reordered {r['reordered_samples']}, late {r['late_samples']}, "
+          f"missed {r['missed_steps']}, "
           f"lost (companion) {totals['lost']}, proxy {counts}")
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "measured 0.63-0.67 m after 20 s (seed 1, three runs; 0.59 m before) against the "
-    "issue's 0.30 m: each sample is acted on ~50 ms late and its setpoint lands ~50 ms "
-    "later still; the companion needs state prediction over the measured delay "
-    "(TIMESYNC sample age)"))
 def test_under_loss_and_delay_the_issue_target_is_met(lossy_flight) -> None:
     assert lossy_flight["report"]["rmse_settled_m"] <= TARGET_RMSE_M
 

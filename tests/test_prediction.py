@@ -43,3 +43,26 @@ def test_lead_is_age_plus_half_the_round_trip_in_vehicle_seconds() -> None:
     assert lead_s(math.nan, 0.01, 1.0) == 0.0 and lead_s(5.0, 0.0, 1.0) == 1.0
     s = _loiter_states(1.0)[-1]
     assert predict(s, 0.0) is s
+
+
+def test_a_predicted_flight_is_scored_at_the_samples_own_time() -> None:
+    """The controller flies the state 0.1 s ahead on the reference of that later time;
+    the sample itself is scored against the reference of its own time (scoring it
+    against the later one would add the 2.5 m flown meanwhile to every error)."""
+    from companion.controllers.base import make_controller
+    from companion.flight_loop import FlightLoop
+    from companion.trajectories import load_trajectory
+
+    states = _loiter_states(2.0)
+    s = states[-1]
+    path = load_trajectory("circle").anchored(s.north_m, s.east_m, s.course_rad, s.time_s)
+    loop = FlightLoop(make_controller("mfpc-l1"), path)
+    ahead = predict(s, 0.1)
+    loop.command_for(ahead, s)
+    loop.score_pending()
+    own = path.reference(s.time_s, loop._preview_s)
+    assert (loop.last.ref_north_m, loop.last.ref_east_m) == (own.north_m, own.east_m)
+    assert loop.last.error_m == pytest.approx(
+        math.hypot(s.north_m - own.north_m, s.east_m - own.east_m))
+    later = path.reference(ahead.time_s, loop._preview_s)
+    assert math.hypot(later.north_m - own.north_m, later.east_m - own.east_m) > 2.0
