@@ -819,7 +819,8 @@ class CompanionSession:
                  "vehicle time %.2f s", self.controller.name, cfg.duration_s, anchor.north_m,
                  anchor.east_m, math.degrees(anchor.course_rad), anchor.time_s)
         tally = Tally(anchor.time_s, self._period_s)
-        reordered_before = self.decoder.reordered
+        decoder = self.decoder
+        before = (decoder.stale_airspeed, decoder.reordered)
         ts = self.sync.summary()
         log.info("timesync: offset %.6f s, round trip %.2f ms, clock rate %.4f (%d exchanges)",
                  ts["offset_s"], ts["rtt_min_s"] * 1e3, ts["rate"], ts["exchanges"])
@@ -829,6 +830,9 @@ class CompanionSession:
         with self.link.foreground():
             reason = self._fly_samples(loop, anchor, tally, status, end_s)
         wall_s = time.perf_counter() - t_wall0
+        # the samples of the flight itself (the hand-back reads telemetry too)
+        stale_airspeed = decoder.stale_airspeed - before[0]
+        reordered = decoder.reordered - before[1]
         status.close()
         if reason == "duration":
             tally.end(anchor.time_s + cfg.duration_s)
@@ -858,7 +862,7 @@ class CompanionSession:
                 reason = self.takeover.line()
         return SessionOutcome(
             result_of(loop, wall_s, sim_s), reason, handback, tuple(tally.latencies_us),
-            tally.missed, tally.skipped, tally.late, self.decoder.stale_airspeed,
+            tally.missed, tally.skipped, tally.late, stale_airspeed,
             self._rejected_vehicle + self._rejected_local,
             tuple(self._reasons), anchor, self.target,
             {n: r.name for n, r in self.stream_results.items()},
@@ -869,7 +873,7 @@ class CompanionSession:
             control_rate_hz=self._rate_hz, bandwidth=self.bandwidth,
             timesync=self.sync.summary(), stale_samples=self.stale_samples,
             fence_breach=self.fence_breach, predicted_samples=self.predicted_samples,
-            reordered_samples=self.decoder.reordered - reordered_before)
+            reordered_samples=reordered)
 
     def _fly_samples(self, loop: FlightLoop, anchor: VehicleState, tally: Tally,
                      status: StatusLine, end_s: float) -> str:

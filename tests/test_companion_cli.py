@@ -79,17 +79,21 @@ def test_flight_retries_offboard_then_flies_and_hands_back(autopilot, tmp_path) 
     assert rep["rmse_m"] < 5.0 and rep["rejected_setpoints"] == 0
 
 
-@pytest.mark.parametrize("autopilot", [Script(airspeed_silent_after_offboard_s=4.0)],
+@pytest.mark.parametrize("autopilot", [Script(airspeed_silent_after_offboard_s=4.0, speedup=5.0)],
                          indirect=True)
 def test_lost_airspeed_is_counted_and_the_flight_goes_on(autopilot, tmp_path) -> None:
     """VFR_HUD stops 4 s into a 10 s flight: after 1 s more its value no longer counts."""
-    _, port = autopilot
+    ap, port = autopilot
     rc, rep, err = _fly(port, tmp_path, "--duration", "10")
     assert rc == 0, err
     assert rep["end_reason"] == "duration" and rep["missed_steps"] == 0
-    # ~5 s of 100 Hz samples without a valid airspeed (the double's flight starts on
-    # OFFBOARD, a little before the companion's anchor sample)
-    assert 450 <= rep["stale_airspeed_samples"] <= 560, rep["stale_airspeed_samples"]
+    # every 100 Hz sample from 1 s after the last VFR_HUD (4 s after OFFBOARD, which
+    # comes a little before the companion's anchor sample) to the end of the flight
+    stale_from_s = ap.record.offboard_at_s + 4.0 + 1.0
+    expected = (rep["anchor"]["time_s"] + 10.0 - stale_from_s) * 100.0
+    assert 400 <= expected <= 650
+    assert abs(rep["stale_airspeed_samples"] - expected) <= 3, (
+        rep["stale_airspeed_samples"], expected)
     assert rep["rmse_m"] < 5.0
 
 
