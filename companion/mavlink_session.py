@@ -158,6 +158,7 @@ UPLINKS = {"attitude": PX4_ATTITUDE_UPLINK, "path": PX4_PATH_UPLINK,
 """What each setpoint writer sends per control tick (for the link budget)."""
 LEAD_FILTER = 0.01
 """Weight of each sample's lead in the filtered one (a time constant of ~100 samples)."""
+_TELEMETRY = frozenset(ids.TELEMETRY_MESSAGES)
 STATUS_MESSAGES = frozenset(("HEARTBEAT", "COMMAND_ACK", "STATUSTEXT"))
 """Taken before the samples of the batch they came in (the mode, who changed it, why)."""
 PROGRESS_EVERY_S = 10.0
@@ -382,6 +383,7 @@ class CompanionSession:
         self._rebuild = rebuild
         self.bandwidth = ""
         self.sync = TimeSync()
+        self._sync_reads = frozenset(("TIMESYNC", *self.sync.age_of))
         self._next_sync = 0.0
         self.stale_samples = 0
         self.predicted_samples = 0
@@ -416,8 +418,9 @@ class CompanionSession:
                         observe(frames)
             if got:
                 msgs += got
-                if any(m.get_type() == TICK_MESSAGE for m in got):
-                    return msgs
+                for m in reversed(got):  # a vehicle sends its tick last: one look, mostly
+                    if m.get_type() == TICK_MESSAGE:
+                        return msgs
             left = deadline - time.monotonic()
             if left <= 0 or self._stop.is_set():
                 return msgs
@@ -455,17 +458,21 @@ class CompanionSession:
         lag_ms = self.config.max_lag_s * 1000.0
         while True:
             msgs = self._poll(self.config.timeout_s)
-            stamps = [m.time_boot_ms for m in msgs if m.get_type() == TICK_MESSAGE]
-            if not stamps:
+            kinds = [m.get_type() for m in msgs]
+            last_tick = next((m for m, k in zip(reversed(msgs), reversed(kinds))
+                              if k == TICK_MESSAGE), None)
+            if last_tick is None:
                 return
-            newest_s, oldest_s = stamps[-1] / 1000.0, (stamps[-1] - lag_ms) / 1000.0 - 1e-9
-            status = [m for m in msgs if m.get_type() in STATUS_MESSAGES]
-            if status:  # a mode change is known as soon as it is received: no sample of
-                for msg in status:  # this batch is flown after it
-                    self._take(msg)
-                msgs = [m for m in msgs if m.get_type() not in STATUS_MESSAGES]
-            for msg in msgs:
-                state = self._take(msg)
+            newest_ms = last_tick.time_boot_ms
+            newest_s, oldest_s = newest_ms / 1000.0, (newest_ms - lag_ms) / 1000.0 - 1e-9
+            batch = list(zip(msgs, kinds))
+            if not STATUS_MESSAGES.isdisjoint(kinds):  # a mode change is known as soon
+                for msg, kind in batch:  # as it is received: no sample of this batch is
+                    if kind in STATUS_MESSAGES:  # flown after it
+                        self._take(msg, kind)
+                batch = [(m, k) for m, k in batch if k not in STATUS_MESSAGES]
+            for msg, kind in batch:
+                state = self._take(msg, kind)
                 if state is None:
                     continue
                 if state.time_s < oldest_s:
@@ -477,13 +484,16 @@ class CompanionSession:
                 tally.late += state.time_s < newest_s
                 yield state, _arrival(msg)
 
-    def _take(self, msg: Message) -> VehicleState | None:
+    def _take(self, msg: Message, kind: str = "") -> VehicleState | None:
+        """One received message into the session's state; the new VehicleState when it
+        is a position tick. `kind` is msg.get_type() when the caller has it."""
         for observe in self.on_message:
             observe(msg)
-        self.sync.on_message(msg)
-        state = self.decoder.update(msg)
+        kind = kind or msg.get_type()
+        if kind in self._sync_reads:
+            self.sync.on_message(msg)
+        state = self.decoder.update(msg) if kind in _TELEMETRY else None
         if state is None:
-            kind = msg.get_type()
             if kind == "HEARTBEAT":
                 self._heartbeat()
             elif kind == "STATUSTEXT":

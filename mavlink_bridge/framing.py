@@ -10,11 +10,18 @@ very objects pymavlink's parser would have made. Signed links are not for it: a
 signature must be checked before anything of a frame is believed (mavlink_bridge.link
 then keeps pymavlink's parser); on an unsigned link a signed frame is taken unchecked,
 as pymavlink takes it.
+
+`encode_v2` is the other direction: the unsigned MAVLink 2 frame pymavlink's
+`msg.pack(mav)` makes, byte for byte, without its generic steps (a header object, a
+byte-by-byte trim of trailing zeros, a checksum object): the companion packs one
+setpoint per control step.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import operator
+import struct
+from collections.abc import Callable, Iterator
 
 from mavlink_bridge import ids
 from mavlink_bridge.messages import Message
@@ -141,3 +148,50 @@ class Framer:
             yield msg_id, frame, None
         rest = buf[i:]
         self._buf = rest[-_MAX_BUFFER:] if len(rest) > _MAX_BUFFER else rest
+
+
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+_CRC_TAIL = struct.Struct("<H")
+_PackPlan = tuple[Callable[[object], tuple], frozenset[int], struct.Struct, int]
+_PACK_PLANS: dict[type, _PackPlan | None] = {}
+
+
+def _pack_plan(cls: type) -> _PackPlan | None:
+    """How to pack cls's payload: its fields in wire order, which of them are arrays,
+    its struct and id; None for messages with text fields (packed by pymavlink)."""
+    if any("char" in t for t in cls.fieldtypes) or not cls.ordered_fieldnames:
+        return None
+    arrays = frozenset(i for i, n in enumerate(cls.array_lengths) if n)
+    names = cls.ordered_fieldnames
+    getter = operator.attrgetter(*names)
+    if len(names) == 1:  # attrgetter of one name gives the value, not a 1-tuple
+        one = getter
+        getter = lambda msg: (one(msg),)  # noqa: E731
+    return getter, arrays, cls.unpacker, cls.id
+
+
+def encode_v2(msg: Message, seq: int, system_id: int, component_id: int) -> bytes | None:
+    """The unsigned MAVLink 2 frame of msg with these ids and sequence number, as
+    pymavlink's pack makes it; None for a message it does not cover (text fields).
+    struct.error / TypeError for a field that does not fit, as pymavlink's pack."""
+    cls = type(msg)
+    plan = _PACK_PLANS.get(cls, False)
+    if plan is False:
+        plan = _PACK_PLANS[cls] = _pack_plan(cls)
+    if plan is None:
+        return None
+    getter, arrays, packer, msg_id = plan
+    values = getter(msg)
+    if arrays:
+        flat: list[object] = []
+        for i, value in enumerate(values):
+            if i in arrays:
+                flat.extend(value)
+            else:
+                flat.append(value)
+        values = flat
+    payload = packer.pack(*values)
+    payload = payload.rstrip(b"\0") or payload[:1]  # MAVLink 2 trims trailing zeros
+    frame = _HEADER_V2.pack(_V2, len(payload), 0, 0, seq, system_id, component_id,
+                            msg_id & 0xFFFF, msg_id >> 16) + payload
+    return frame + _CRC_TAIL.pack(_crc(frame[1:] + _EXTRA_BYTE[msg_id]))

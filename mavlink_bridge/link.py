@@ -47,7 +47,7 @@ from dataclasses import dataclass
 from mavlink_bridge import ids
 from mavlink_bridge.delay import MAX_DELAY_S, DelayLine
 from mavlink_bridge.errors import ConfigError, LinkError
-from mavlink_bridge.framing import Framer
+from mavlink_bridge.framing import Framer, encode_v2
 from mavlink_bridge.identity import (
     COMPANION_HEARTBEAT,
     DEFAULT_TARGET,
@@ -127,10 +127,13 @@ class Subscription:
         self._queue: collections.deque[Message] = collections.deque(maxlen=maxlen)
         self._cond = threading.Condition()
 
-    def _offer(self, msg: Message) -> None:
-        if not self.types or msg.get_type() in self.types:
+    def _offer_many(self, msgs: list[Message]) -> None:
+        """Queue those of one read that are of our types (one lock for all of them)."""
+        types = self.types
+        mine = [m for m in msgs if m.get_type() in types] if types else msgs
+        if mine:
             with self._cond:
-                self._queue.append(msg)
+                self._queue.extend(mine)
                 self._cond.notify()
 
     def get(self, timeout_s: float = 0.0) -> Message | None:
@@ -296,12 +299,16 @@ class Link:
 
         ConfigError if a field does not fit its MAVLink type (nothing is sent).
         """
+        mav = self._mav
         with self._send_lock:
             try:
-                frame = msg.pack(self._mav)
+                frame = None if mav.signing.sign_outgoing else encode_v2(
+                    msg, mav.seq, self.source_system, self.source_component)
+                if frame is None:
+                    frame = msg.pack(mav)
             except (struct.error, TypeError, ValueError, AttributeError) as exc:
                 raise ConfigError(f"cannot pack {type(msg).__name__}: {exc}") from exc
-            self._mav.seq = (self._mav.seq + 1) % 256
+            mav.seq = (mav.seq + 1) % 256
             self._write(frame)
 
     def forward(self, msg: Message) -> None:
@@ -356,7 +363,10 @@ class Link:
             self._write_now(data, frames)
 
     def _write_now(self, data: bytes, frames: int) -> None:
-        reached = 0 if self._stop.is_set() else sum(t.write(data) for t in self._transports)
+        reached = 0
+        if not self._stop.is_set():
+            for t in self._transports:
+                reached += t.write(data)
         with self._count_lock:
             self._n["sent"] += frames
             self._n["send_failures"] += frames if reached == 0 else 0
@@ -668,11 +678,11 @@ class Link:
         return parser
 
     def _feed(self, index: int, key: object, data: bytes) -> int:
-        """Parse one read and queue its messages; how many were queued."""
+        """Parse one read and queue its messages; how many were queued. The counters,
+        the queue and each subscription are updated once per read, not per message."""
         arrived_s, arrived_perf_s = time.time(), time.perf_counter()
         if self._pins and self._foreign(index, key, arrived_perf_s):
             return 0
-        queued = 0
         tlog, framed = self._tlog, self._decode_names is not None and self._signing is None
         if framed:  # accounted and logged there, every frame in order
             msgs = self._frame(index, key, data)
@@ -682,14 +692,18 @@ class Link:
             if self._frames is not None:
                 self._frames.extend(bytes(m.get_msgbuf()) for m in msgs
                                     if m.get_type() != "BAD_DATA")
+        if not msgs:
+            return 0
         endpoint = self._endpoint_urls[index]
-        pins = self._pins
+        pins, origin = self._pins, (index, key)
+        responders, peers = self._responders, self._peers
+        out: list[Message] = []
         for msg in msgs:
             kind = msg.get_type()
             if kind == "BAD_DATA":
                 self._count_bad(str(msg.reason))
                 continue
-            if pins is not None and self._spoofed(msg, (index, key), arrived_perf_s):
+            if pins is not None and self._spoofed(msg, origin, arrived_perf_s):
                 continue
             # arrival stamps: _timestamp as pymavlink's own mavfile sets it (wall clock),
             # rx_perf_s for latencies measured from arrival, not from when it was read
@@ -697,29 +711,33 @@ class Link:
             msg.rx_perf_s = arrived_perf_s
             if not framed:
                 system_id, component_id, seq, _ = message_source(msg)
-                self._peers.account((system_id, component_id), seq, endpoint)
+                peers.account((system_id, component_id), seq, endpoint)
+                if tlog is not None:
+                    tlog.write(bytes(msg.get_msgbuf()), min(index, SENT_CHANNEL - 1))
             if kind == "HEARTBEAT":
-                self._peers.heartbeat((msg.get_srcSystem(), msg.get_srcComponent()),
-                                      msg.type, msg.autopilot)
-            with self._count_lock:
-                self._n["received"] += 1
-            if tlog is not None:
-                tlog.write(bytes(msg.get_msgbuf()), min(index, SENT_CHANNEL - 1))
-            responder = self._responders.get(kind)
+                peers.heartbeat((msg.get_srcSystem(), msg.get_srcComponent()),
+                                msg.type, msg.autopilot)
+            responder = responders.get(kind) if responders else None
             if responder is not None:
+                with self._count_lock:
+                    self._n["received"] += 1
                 responder(msg)
                 continue
-            with self._queue_cond:
-                full = len(self._queue) == self._queue.maxlen
-                self._queue.append(msg)
-                self._queue_cond.notify()
-            if full:
-                with self._count_lock:
-                    self._n["dropped"] += 1
-            for sub in self._subs:
-                sub._offer(msg)
-            queued += 1
-        return queued
+            out.append(msg)
+        if not out:
+            return 0
+        queue = self._queue
+        with self._queue_cond:
+            dropped = max(0, len(queue) + len(out) - queue.maxlen)  # type: ignore[operator]
+            queue.extend(out)
+            self._queue_cond.notify()
+        with self._count_lock:
+            self._n["received"] += len(out)
+            if dropped:
+                self._n["dropped"] += dropped
+        for sub in self._subs:
+            sub._offer_many(out)
+        return len(out)
 
     def _frame(self, index: int, key: object, data: bytes) -> list[Message]:
         """decode_only(): the decoded messages of one read. Every good frame is accounted
@@ -732,9 +750,9 @@ class Link:
             framer = Framer(self._parser(index, key), self._decode_ids)
             self._framers[(index, key)] = framer
         msgs: list[Message] = []
+        sources: list[tuple[tuple[int, int], int]] = []
         frames, tlog = self._frames, self._tlog
-        skipped = 0
-        endpoint = self._endpoint_urls[index]
+        channel = min(index, SENT_CHANNEL - 1)
         for msg_id, frame, msg in framer.feed(data):
             if msg_id == "bad":
                 self._count_bad(frame)  # type: ignore[arg-type]
@@ -742,20 +760,20 @@ class Link:
             if frames is not None:
                 frames.append(frame)  # type: ignore[arg-type]
             if tlog is not None:
-                tlog.write(frame, min(index, SENT_CHANNEL - 1))  # type: ignore[arg-type]
+                tlog.write(frame, channel)  # type: ignore[arg-type]
             if frame[0] == 0xFD:  # type: ignore[index]
-                src, seq = (frame[5], frame[6]), frame[4]  # type: ignore[index]
+                sources.append(((frame[5], frame[6]), frame[4]))  # type: ignore[index]
             else:
-                src, seq = (frame[3], frame[4]), frame[2]  # type: ignore[index]
-            self._peers.account(src, seq, endpoint)
+                sources.append(((frame[3], frame[4]), frame[2]))  # type: ignore[index]
             if msg is not None:
                 msgs.append(msg)
-            else:
-                skipped += 1
-        if skipped:
-            with self._count_lock:
-                self._n["received"] += skipped
-                self._n["undecoded"] += skipped
+        if sources:
+            self._peers.account_many(sources, self._endpoint_urls[index])
+            skipped = len(sources) - len(msgs)
+            if skipped:
+                with self._count_lock:
+                    self._n["received"] += skipped
+                    self._n["undecoded"] += skipped
         return msgs
 
     def _count_bad(self, reason: str) -> None:

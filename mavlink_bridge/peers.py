@@ -66,18 +66,25 @@ class PeerTable:
 
     def account(self, key: tuple[int, int], seq: int, endpoint: str) -> None:
         """One good frame from `key` with sequence number `seq`, heard on `endpoint`."""
+        self.account_many([(key, seq)], endpoint)
+
+    def account_many(self, frames: list[tuple[tuple[int, int], int]], endpoint: str) -> None:
+        """account() for each (key, seq) of one read, in order, under one lock."""
+        peers = self._peers
         with self._lock:
-            peer = self._peers.get(key)
-            if peer is None:
-                peer = self._peers[key] = _Peer(endpoint)
-            peer.received += 1
-            peer.endpoint = endpoint
-            if peer.last_seq is not None:
-                skipped = (seq - peer.last_seq - 1) % 256
-                if 0 < skipped < 128:
-                    peer.lost += skipped
-                    peer.gaps += 1
-            peer.last_seq = seq
+            for key, seq in frames:
+                peer = peers.get(key)
+                if peer is None:
+                    peer = peers[key] = _Peer(endpoint)
+                peer.received += 1
+                peer.endpoint = endpoint
+                last = peer.last_seq
+                if last is not None:
+                    skipped = (seq - last - 1) % 256
+                    if 0 < skipped < 128:
+                        peer.lost += skipped
+                        peer.gaps += 1
+                peer.last_seq = seq
 
     def heartbeat(self, key: tuple[int, int], mav_type: int, autopilot: int) -> None:
         """A HEARTBEAT from `key` arrived now (after account() for the same frame)."""

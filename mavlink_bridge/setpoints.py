@@ -106,8 +106,9 @@ def check_guidance(cmd: GuidanceCommand, limits: SetpointLimits = DEFAULT_LIMITS
 
 def check_attitude(cmd: AttitudeCommand, limits: SetpointLimits = DEFAULT_LIMITS) -> None:
     """Raise SetpointRejected unless the command is finite and inside the limits."""
-    for name in ("roll_rad", "pitch_rad", "yaw_rad", "thrust"):
-        _finite(name, getattr(cmd, name))
+    if not math.isfinite(cmd.roll_rad + cmd.pitch_rad + cmd.yaw_rad + cmd.thrust):
+        for name in ("roll_rad", "pitch_rad", "yaw_rad", "thrust"):  # which one
+            _finite(name, getattr(cmd, name))
     _within("roll_rad", cmd.roll_rad, -limits.roll_max_rad, limits.roll_max_rad)
     _within("pitch_rad", cmd.pitch_rad, -limits.pitch_max_rad, limits.pitch_max_rad)
     _within("thrust", cmd.thrust, 0.0, 1.0)

@@ -40,6 +40,7 @@ EARTH_RADIUS_M = FLAT_EARTH_RADIUS_M
 AIRSPEED_MAX_AGE_S = 1.0
 """VFR_HUD carries no timestamp: its age is measured in position ticks' vehicle time."""
 _UINT16_MAX = 65535
+_TELEMETRY = frozenset(ids.TELEMETRY_MESSAGES)
 RESTART_BACKWARDS_S = 10.0
 """A time_boot_ms this far behind the last one is a reboot, not a reordered frame."""
 
@@ -179,8 +180,9 @@ def telemetry_messages(
 
 
 def _finite(*values: float) -> bool:
-    """All finite (one multiply-free pass: NaN and inf fail x - x == 0)."""
-    return all(v - v == 0.0 for v in values)
+    """All finite: a NaN or an infinity makes the sum NaN or infinite (the fields are
+    float32, whose sums cannot overflow a double)."""
+    return math.isfinite(sum(values))
 
 
 def _is_vehicle_heartbeat(msg: Message) -> bool:
@@ -217,20 +219,20 @@ class TelemetryDecoder:
         self._heartbeat_at = 0.0
         self._last_lpn_ms: int | None = None
 
-    def _accepts(self, msg: Message) -> bool:
-        src = (msg.get_srcSystem(), msg.get_srcComponent())
-        if self.system_id is None and msg.get_type() == "HEARTBEAT" and _is_vehicle_heartbeat(msg):
-            self.system_id, self.component_id = src
+    def _accepts(self, msg: Message, kind: str) -> bool:
         if self.system_id is None:
+            if kind == "HEARTBEAT" and _is_vehicle_heartbeat(msg):
+                self.system_id, self.component_id = msg.get_srcSystem(), msg.get_srcComponent()
             return True
-        return src[0] == self.system_id and self.component_id in (None, src[1])
+        return msg.get_srcSystem() == self.system_id and (
+            self.component_id is None or msg.get_srcComponent() == self.component_id)
 
     def update(self, msg: Message) -> VehicleState | None:
         """Take one message; a new VehicleState when it is a new LOCAL_POSITION_NED."""
         kind = msg.get_type()
-        if kind not in ids.TELEMETRY_MESSAGES:
+        if kind not in _TELEMETRY:
             return None
-        if not self._accepts(msg):
+        if not self._accepts(msg, kind):
             self.ignored += 1
             return None
         if kind == "LOCAL_POSITION_NED":

@@ -8,7 +8,7 @@ import random
 import pytest
 
 from mavlink_bridge import ids
-from mavlink_bridge.framing import Framer, decode_plain
+from mavlink_bridge.framing import Framer, decode_plain, encode_v2
 from mavlink_bridge.telemetry import telemetry_messages
 from mavlink_bridge.vocabulary import VehicleState
 from tests.bridge_support import wait_until
@@ -69,6 +69,48 @@ def test_plain_decode_is_pymavlink_decode(name):
     frame = next(f for f in _frames(1) if f[7] == ids.message_id(name))
     assert _same(decode_plain(frame, ids.message_id(name)), D.MAVLink(None).decode(
         bytearray(frame)))
+
+
+_RANGES = {"int8_t": (-128, 127), "uint8_t": (0, 255), "int16_t": (-2**15, 2**15 - 1),
+           "uint16_t": (0, 2**16 - 1), "int32_t": (-2**31, 2**31 - 1),
+           "uint32_t": (0, 2**32 - 1), "int64_t": (-2**63, 2**63 - 1),
+           "uint64_t": (0, 2**64 - 1)}
+
+
+def _random_fields(cls: type, rng: random.Random) -> list:
+    """Constructor arguments for cls: each in its type's range, often 0 (so that trailing
+    zeros are trimmed in many frames), float32-exact or any double."""
+    out = []
+    for name, kind in zip(cls.fieldnames, cls.fieldtypes):
+        n = cls.array_lengths[cls.ordered_fieldnames.index(name)]
+        def one(kind=kind):
+            if rng.random() < 0.4:
+                return 0
+            if kind in ("float", "double"):
+                return rng.choice([rng.uniform(-1e6, 1e6), 0.1, -0.0, 1e-30])
+            return rng.randint(*_RANGES[kind])
+        out.append([one() for _ in range(n)] if n else one())
+    return out
+
+
+def test_encode_v2_is_pymavlink_pack_byte_for_byte_for_every_message_it_covers():
+    """Every message of the dialect without text fields, random fields, 20 each."""
+    rng = random.Random(3)
+    covered = 0
+    for cls in D.mavlink_map.values():
+        if any("char" in t for t in cls.fieldtypes):
+            text = [b"" if "char" in t else 0 for t in cls.fieldtypes]
+            if not any(cls.array_lengths[cls.ordered_fieldnames.index(n)]
+                       for n, t in zip(cls.fieldnames, cls.fieldtypes) if "char" not in t):
+                assert encode_v2(cls(*text), 0, 1, 1) is None
+            continue
+        covered += 1
+        for k in range(20):
+            msg = cls(*_random_fields(cls, rng))
+            mav = D.MAVLink(None, srcSystem=7, srcComponent=191)
+            mav.seq = k * 13 % 256
+            assert encode_v2(msg, mav.seq, 7, 191) == bytes(msg.pack(mav)), cls.msgname
+    assert covered > 150
 
 
 def test_framer_counts_bad_checksums_and_noise_and_resynchronises():
