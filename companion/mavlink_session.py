@@ -837,8 +837,12 @@ class CompanionSession:
         status = StatusLine(cfg.status_line)
         end_s = anchor.time_s + cfg.duration_s - 0.5 * self._period_s
         t_wall0 = time.perf_counter()
-        with self.link.foreground():
-            reason = self._fly_samples(loop, anchor, tally, status, end_s)
+        self._tick.paused = True  # in flight _poll reads the sockets itself
+        try:
+            with self.link.foreground():
+                reason = self._fly_samples(loop, anchor, tally, status, end_s)
+        finally:
+            self._tick.paused = False
         wall_s = time.perf_counter() - t_wall0
         # the samples of the flight itself (the hand-back reads telemetry too)
         stale_airspeed = decoder.stale_airspeed - before[0]

@@ -126,9 +126,14 @@ class Subscription:
         self._link, self.types = link, types
         self._queue: collections.deque[Message] = collections.deque(maxlen=maxlen)
         self._cond = threading.Condition()
+        self.paused = False
+        """While True nothing is queued (its types are still decoded): for a consumer
+        that reads another way for a while (the companion's flight, in foreground())."""
 
     def _offer_many(self, msgs: list[Message]) -> None:
         """Queue those of one read that are of our types (one lock for all of them)."""
+        if self.paused:
+            return
         types = self.types
         mine = [m for m in msgs if m.get_type() in types] if types else msgs
         if mine:
