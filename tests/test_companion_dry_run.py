@@ -72,7 +72,7 @@ def _replay(messages: list, first_s: float, writer_kind: str) -> dict[float, lis
 def test_dry_run_sends_nothing_that_steers_and_prints_what_it_would(
         tmp_path, personality: str, writer_kind: str) -> None:
     port = free_port()
-    sim = start_fw_sim(port, 2.0, "--autopilot", personality)
+    sim = start_fw_sim(port, 5.0, "--autopilot", personality)
     tlog, report = tmp_path / "dry.tlog", tmp_path / "dry.json"
     try:
         r = subprocess.run(

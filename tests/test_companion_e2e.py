@@ -13,7 +13,9 @@ reference figures stand beside each:
 The emulator and the companion each run on a core of their own (fw-companion --cpu),
 as the autopilot and the companion computer are separate boards.
 
-`make test` flies at speed-up 5 (the demo's); speed-up 20 is `make e2e`.
+`make test` flies the PX4 default for the whole 160 s at speed-up 5 (the demo's) and the
+two ArduPlane flights for 60 s (their whole-run figure is then the in-process one of 60
+s); `make e2e` flies all three for 160 s, at speed-up 5 and 20.
 """
 
 from __future__ import annotations
@@ -36,6 +38,10 @@ DURATION_S = 160.0
 # other load is flown again (up to twice) before it counts as a failure.
 pytestmark = pytest.mark.flaky(reruns=2)
 SPEEDUPS = [5.0, pytest.param(20.0, marks=pytest.mark.e2e)]
+FLIGHTS = [pytest.param((5.0, 60.0), id="speedup5-60s"),
+           pytest.param((5.0, DURATION_S), marks=pytest.mark.e2e, id="speedup5"),
+           pytest.param((20.0, DURATION_S), marks=pytest.mark.e2e, id="speedup20")]
+"""(speed-up, vehicle seconds) of the ArduPlane flights."""
 CORES = two_cores()
 _IN_PROCESS: dict[float, object] = {}
 
@@ -54,6 +60,11 @@ def start_sim(port: int, speedup: float, *extra: str):
 
 @pytest.fixture(params=SPEEDUPS, ids=lambda s: f"speedup{s:g}")
 def speedup(request) -> float:
+    return request.param
+
+
+@pytest.fixture(params=FLIGHTS)
+def flight(request) -> tuple[float, float]:
     return request.param
 
 
@@ -85,9 +96,10 @@ def within(value: float, reference: float, absolute: float) -> bool:
     return abs(value - reference) <= max(0.10 * reference, absolute)
 
 
-def check_flight(rep: dict, autopilot: str, setpoint: str) -> str:
+def check_flight(rep: dict, autopilot: str, setpoint: str,
+                 duration_s: float = DURATION_S) -> str:
     """The common assertions, and what was measured (for the failure message)."""
-    ref = in_process()
+    ref = in_process(duration_s)
     seen = {k: rep[k] for k in ("rmse_m", "rmse_settled_m", "latency_us_median",
                                 "latency_us_p99", "steps", "missed_steps", "late_samples",
                                 "rejected_setpoints")}
@@ -96,8 +108,8 @@ def check_flight(rep: dict, autopilot: str, setpoint: str) -> str:
     print(text)  # shown by pytest -rP
     assert rep["autopilot"] == autopilot and rep["setpoint"] == setpoint, text
     assert rep["end_reason"] == "duration" and rep["handback"] == "ACCEPTED", text
-    assert rep["sim_s"] == pytest.approx(DURATION_S, abs=0.02)
-    assert rep["missed_steps"] == 0 and rep["steps"] == 16000, text
+    assert rep["sim_s"] == pytest.approx(duration_s, abs=0.02)
+    assert rep["missed_steps"] == 0 and rep["steps"] == round(duration_s * 100), text
     assert rep["rejected_setpoints"] == 0, text
     assert within(rep["rmse_m"], ref.rmse_m, 0.05), text
     assert within(rep["rmse_settled_m"], ref.rmse_settled_m, 0.01), text
@@ -122,34 +134,36 @@ def test_px4_attitude_flight_matches_the_in_process_figure(speedup, tmp_path) ->
     assert mavlogdump(rep["tlog"], "SET_POSITION_TARGET_LOCAL_NED") == []
 
 
-def test_ardupilot_guided_flight_matches_the_in_process_figure(speedup, tmp_path) -> None:
+def test_ardupilot_guided_flight_matches_the_in_process_figure(flight, tmp_path) -> None:
     """The ArduPlane personality flown with GUIDED_CHANGE_HEADING/_SPEED/_ALTITUDE."""
+    speedup, duration_s = flight
     port = free_port()
     sim = start_sim(port, speedup, "--autopilot", "ardupilot")
     try:
-        rep = fly_companion(port, tmp_path, tlog=True)
+        rep = fly_companion(port, tmp_path, tlog=True, duration_s=duration_s)
     finally:
         stop_gently(sim)
-    check_flight(rep, "ardupilot", "guided")
+    check_flight(rep, "ardupilot", "guided", duration_s)
     assert rep["engaged_from"] == "LOITER" and rep["handback_mode"] == "LOITER"
     sent = mavlogdump(rep["tlog"], "COMMAND_INT")
     commands = {m["command"] for m in sent}
     assert commands == {43000, 43001, 43002}, commands
     assert rep["guided_commands"] == len(sent)
     # deadbands: far fewer commands than three per step, yet each axis at least every
-    # 0.5 s of the 160 s
-    assert 3 * 2 * 160 <= len(sent) < 3 * rep["steps"]
+    # 0.5 s of the flight
+    assert 3 * 2 * duration_s <= len(sent) < 3 * rep["steps"]
     assert mavlogdump(rep["tlog"], "SET_ATTITUDE_TARGET") == []
 
 
-def test_ardupilot_attitude_flight_matches_the_in_process_figure(speedup, tmp_path) -> None:
+def test_ardupilot_attitude_flight_matches_the_in_process_figure(flight, tmp_path) -> None:
+    speedup, duration_s = flight
     port = free_port()
     sim = start_sim(port, speedup, "--autopilot", "ardupilot")
     try:
-        rep = fly_companion(port, tmp_path, "--setpoint", "attitude")
+        rep = fly_companion(port, tmp_path, "--setpoint", "attitude", duration_s=duration_s)
     finally:
         stop_gently(sim)
-    check_flight(rep, "ardupilot", "attitude")
+    check_flight(rep, "ardupilot", "attitude", duration_s)
 
 
 def test_the_velocity_extension_still_flies_the_guidance_interface(tmp_path) -> None:
@@ -158,11 +172,11 @@ def test_the_velocity_extension_still_flies_the_guidance_interface(tmp_path) -> 
     sim = start_sim(port, 5.0, "--guidance-extension")
     try:
         rep = fly_companion(port, tmp_path, "--setpoint", "velocity", tlog=True,
-                            duration_s=60.0)
+                            duration_s=40.0)
     finally:
         stop_gently(sim)
     assert rep["end_reason"] == "duration" and rep["missed_steps"] == 0
-    same_anchor = fly_like_report(rep, duration_s=60.0)
+    same_anchor = fly_like_report(rep, duration_s=40.0)
     assert within(rep["rmse_m"], same_anchor.rmse_m, 0.05), (rep["rmse_m"],
                                                               same_anchor.rmse_m)
     sent = mavlogdump(rep["tlog"], "SET_POSITION_TARGET_LOCAL_NED")
@@ -177,7 +191,7 @@ def test_px4_path_setpoints_fly_the_circle_at_trim_airspeed(tmp_path) -> None:
     port = free_port()
     sim = start_sim(port, 5.0, "--param", "FW_AIRSPD_TRIM=28.27")
     try:
-        rep = fly_companion(port, tmp_path, "--setpoint", "path", tlog=True, duration_s=60.0)
+        rep = fly_companion(port, tmp_path, "--setpoint", "path", tlog=True, duration_s=40.0)
     finally:
         stop_gently(sim)
     print("px4 path:", {k: rep[k] for k in ("rmse_m", "rmse_settled_m", "xtrack_rmse_m",

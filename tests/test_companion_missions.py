@@ -32,7 +32,7 @@ def _companion(port: int, *args: str, timeout_s: float = 120.0):
 def test_a_mission_file_flies_from_its_latitude_and_longitude(
         tmp_path, personality: str, name: str, text: str) -> None:
     port = free_port()
-    sim = start_fw_sim(port, 5.0, "--autopilot", personality)
+    sim = start_fw_sim(port, 10.0, "--autopilot", personality)
     report = tmp_path / "r.json"
     try:
         r = _companion(port, "--trajectory", str(write(tmp_path, name, text)),

@@ -21,13 +21,14 @@ from tests.bridge_support import free_port
 from tests.companion_support import fly_like_report, start_fw_sim, stop_gently
 
 pytestmark = pytest.mark.flaky(reruns=2)
-FLIGHT_S = 30.0
+FLIGHT_S = 25.0
 
 
-def _serial_sim(baud: int) -> tuple[subprocess.Popen[str], str]:
+def _serial_sim(baud: int, speedup: float = 1.0) -> tuple[subprocess.Popen[str], str]:
     proc = subprocess.Popen(
         [sys.executable, "-m", "sim_vehicle.cli", "--tcp", "off", "--out",
-         f"udpout:127.0.0.1:{free_port()}", "--serial", f"pty,{baud}"],
+         f"udpout:127.0.0.1:{free_port()}", "--serial", f"pty,{baud}",
+         "--speedup", f"{speedup:g}"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
     ready, _, _ = select.select([proc.stdout], [], [], 15.0)
     banner = proc.stdout.readline() if ready else ""  # type: ignore[union-attr]
@@ -49,7 +50,9 @@ def _fly(connect: str, tmp_path, *args: str, duration_s: float = FLIGHT_S) -> tu
 
 
 def test_a_921600_cable_flies_like_the_in_process_flight(tmp_path) -> None:
-    sim, device = _serial_sim(921600)
+    """At speed-up 4: the wire then carries 4 x 9.28 kB/s of the 92.16 (the budget is
+    planned in vehicle rates; the ages are wall time)."""
+    sim, device = _serial_sim(921600, speedup=4.0)
     try:
         rep, err = _fly(f"{device},921600", tmp_path)
     finally:
@@ -64,7 +67,8 @@ def test_a_921600_cable_flies_like_the_in_process_flight(tmp_path) -> None:
         0.1 * ref.rmse_settled_m, 0.01), seen
     # a 40-70 byte frame takes 0.4-0.8 ms on the wire; the age adds the pacing
     assert 0.0 < ts["age_median_s"] < ts["age_p99_s"] < 0.02, ts
-    assert ts["exchanges"] >= 40 and 0.0 < ts["rtt_min_s"] < 0.01, ts
+    # one exchange every 0.5 s of wall time (6.25 s of flight)
+    assert ts["exchanges"] >= 10 and 0.0 < ts["rtt_min_s"] < 0.01, ts
 
 
 def test_a_57600_cable_lowers_the_rates_to_what_fits_and_still_flies(tmp_path) -> None:

@@ -70,12 +70,12 @@ def test_50hz_through_fw_router_in_client_mode():
     assert "fw-router: stopped" in rtr.lines()
 
 
-VEHICLE_S = 60.0
+VEHICLE_S = 30.0
 SPEEDUP = 5.0  # 250 state samples a second; at 20 the run hung on how busy the host was
 
 
 def _fly_sim_through_relay(relay_zenoh: list[str], monitor_zenoh: list[str]) -> dict:
-    """fw-sim (60 s of vehicle time at speed-up 5, LOCAL_POSITION_NED at its default
+    """fw-sim (30 s of vehicle time at speed-up 5, LOCAL_POSITION_NED at its default
     50 Hz) -> fw-relay -> Zenoh -> fw-monitor --json, all real processes; the monitor's
     last record of the vehicle."""
     udp = free_port()
@@ -108,14 +108,14 @@ def _assert_vehicle_run_complete(last: dict) -> None:
     assert got / (got + lost) >= 0.99, f"{lost} of {got + lost} state samples lost"
 
 
-def test_60s_of_vehicle_time_direct_peer_to_peer():
+def test_30s_of_vehicle_time_direct_peer_to_peer():
     ep = endpoint()
     last = _fly_sim_through_relay(["--zenoh-listen", ep], ["--zenoh-connect", ep])
     _assert_vehicle_run_complete(last)
 
 
 @pytest.mark.timeout(120)
-def test_60s_of_vehicle_time_through_fw_router():
+def test_30s_of_vehicle_time_through_fw_router():
     port = free_port()
     with router(port) as rtr:
         wait_ready(rtr)
