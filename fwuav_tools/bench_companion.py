@@ -121,6 +121,7 @@ def bench_companion(repeats: int, *, short_s: float = SHORT_S, long_s: float = L
                                    "msgs_per_step": msgs / steps, "p99_us": long_["p99_us"],
                                    "rmse_m": long_["rmse_m"]})
     floors = [floor_cpu(speedup=speedup) for _ in range(repeats)] if floor else []
+    flying = [floor_cpu(speedup=speedup, fly=True) for _ in range(repeats)] if floor else []
     rk4_us = statistics.median(rk4)
     out: dict[str, object] = {"rk4_step_us": round(rk4_us, 2), "repeats": repeats,
                               "flights_s": f"{short_s:g}/{long_s:g}", "speedup": speedup}
@@ -140,6 +141,9 @@ def bench_companion(repeats: int, *, short_s: float = SHORT_S, long_s: float = L
         floor_us = statistics.median(floors)
         out["floor"] = {"cpu_us_per_step": round(floor_us, 1),
                         "rk4_steps_per_step": round(floor_us / rk4_us, 2)}
+        fly_us = statistics.median(flying)
+        out["floor_flying"] = {"cpu_us_per_step": round(fly_us, 1),
+                               "rk4_steps_per_step": round(fly_us / rk4_us, 2)}
     return out
 
 
@@ -149,12 +153,17 @@ FLOOR_STREAMS = {"LOCAL_POSITION_NED": 100.0, "VFR_HUD": 100.0, "GLOBAL_POSITION
 """The streams as fw-companion leaves them (attitude setpoints, Zenoh off)."""
 
 
-def floor_main(port: int, steps: int) -> float:
+def floor_main(port: int, steps: int, fly: bool = False) -> float:
     """The least a Python companion can do per step: wait for the datagram, cut its
     frames and decode what it reads (mavlink_bridge.framing, as fw-companion), pack and
-    send one SET_ATTITUDE_TARGET; no controller, no bookkeeping. CPU us per step."""
+    send one SET_ATTITUDE_TARGET; no controller, no bookkeeping. CPU us per step.
+
+    fly: also what flying MFPC-L1 needs on top: the decoded state
+    (telemetry.TelemetryDecoder), the controller's step on the circle's reference, the
+    attitude loop, the setpoint's checks, packed with framing.encode_v2; still without
+    the session's and the link's bookkeeping (scoring, counters, peers, queues)."""
     from mavlink_bridge import ids
-    from mavlink_bridge.framing import Framer
+    from mavlink_bridge.framing import Framer, encode_v2
 
     d = ids.dialect
     mav = d.MAVLink(None, 1, 191)
@@ -162,6 +171,7 @@ def floor_main(port: int, steps: int) -> float:
                                                     "LOCAL_POSITION_NED", "VFR_HUD"))
     framer = Framer(d.MAVLink(None), wanted)
     tick = ids.message_id("LOCAL_POSITION_NED")
+    step = _flying_step() if fly else None
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.bind(("127.0.0.1", port))
         _, addr = sock.recvfrom(65536)
@@ -174,17 +184,54 @@ def floor_main(port: int, steps: int) -> float:
         q = [1.0, 0.0, 0.0, 0.0]
         while n < steps:
             for msg_id, _frame, msg in framer.feed(sock.recv(65536)):
-                if msg_id == tick and msg is not None:
+                if step is not None:
+                    frame = step(msg) if msg is not None else None
+                    if frame is not None:
+                        n += 1
+                        if n == 0:
+                            t0 = time.process_time()
+                        sock.sendto(frame, addr)
+                elif msg_id == tick and msg is not None:
                     n += 1
                     if n == 0:
                         t0 = time.process_time()
                     sp = d.MAVLink_set_attitude_target_message(
                         msg.time_boot_ms, 1, 1, 7, q, 0.0, 0.0, 0.0, 0.5)
-                    sock.sendto(sp.pack(mav), addr)
+                    sock.sendto(encode_v2(sp, n % 256, 1, 191), addr)
         return (time.process_time() - t0) / steps * 1e6
 
 
-def floor_cpu(steps: int = 2000, speedup: float = SPEEDUP) -> float:
+def _flying_step():
+    """msg -> the SET_ATTITUDE_TARGET frame MFPC-L1 flies on it (None but on a tick)."""
+    from companion.attitude_loop import AttitudeLoop
+    from companion.controllers.base import make_controller
+    from companion.trajectories import load_trajectory
+    from mavlink_bridge.framing import encode_v2
+    from mavlink_bridge.identity import Target
+    from mavlink_bridge.setpoints import encode_attitude
+    from mavlink_bridge.telemetry import TelemetryDecoder
+
+    decoder, loop, controller = TelemetryDecoder(), AttitudeLoop(), make_controller("mfpc-l1")
+    target, seq = Target(), [0]
+    path: list[object] = []
+
+    def step(msg: object) -> bytes | None:
+        state = decoder.update(msg)  # type: ignore[arg-type]
+        if state is None:
+            return None
+        if not path:
+            path.append(load_trajectory("circle").anchored(
+                state.north_m, state.east_m, state.course_rad, state.time_s))
+            controller.reset(state, path[0].reference(state.time_s, controller.preview_s))
+        ref = path[0].reference(state.time_s, controller.preview_s)  # type: ignore[attr-defined]
+        command = loop.update(state, controller.step(state, ref))
+        seq[0] = (seq[0] + 1) % 256
+        return encode_v2(encode_attitude(command, target, time_boot_ms=int(state.time_s * 1e3)),
+                         seq[0], 1, 191)
+    return step
+
+
+def floor_cpu(steps: int = 2000, speedup: float = SPEEDUP, fly: bool = False) -> float:
     """floor_main against fw-sim, both pinned as the flights are: CPU us per step."""
     udp = _free_port(socket.SOCK_DGRAM)
     cores = two_cores()
@@ -199,7 +246,7 @@ def floor_cpu(steps: int = 2000, speedup: float = SPEEDUP) -> float:
     try:
         out = subprocess.run(
             [sys.executable, "-c", f"import os; {pin2}from fwuav_tools.bench_companion "
-             f"import floor_main; print(floor_main({udp}, {steps}))"],
+             f"import floor_main; print(floor_main({udp}, {steps}, {fly!r}))"],
             capture_output=True, text=True, timeout=steps / 100.0 / speedup + 60.0,
             check=True)
     finally:
