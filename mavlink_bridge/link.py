@@ -297,12 +297,16 @@ class Link:
         ConfigError if a field does not fit its MAVLink type (nothing is sent).
         """
         with self._send_lock:
-            try:
-                frame = msg.pack(self._mav)
-            except (struct.error, TypeError, ValueError, AttributeError) as exc:
-                raise ConfigError(f"cannot pack {type(msg).__name__}: {exc}") from exc
-            self._mav.seq = (self._mav.seq + 1) % 256
-            self._write(frame)
+            self._send_locked(msg)
+
+    def _send_locked(self, msg: Message) -> None:
+        """send() with the send lock held."""
+        try:
+            frame = msg.pack(self._mav)
+        except (struct.error, TypeError, ValueError, AttributeError) as exc:
+            raise ConfigError(f"cannot pack {type(msg).__name__}: {exc}") from exc
+        self._mav.seq = (self._mav.seq + 1) % 256
+        self._write(frame)
 
     def forward(self, msg: Message) -> None:
         """Send a received message's frame unchanged (its ids, sequence, signature)."""
@@ -365,9 +369,17 @@ class Link:
         """Change what our HEARTBEAT says from the next beat on (None: stop sending)."""
         self._heartbeat = spec
 
-    def _send_heartbeat(self, spec: HeartbeatSpec) -> None:
-        fields = (spec.mav_type, spec.autopilot, spec.base_mode, spec.custom_mode)
-        self.send(ids.dialect.MAVLink_heartbeat_message(*fields, spec.system_status, 3))
+    def _send_heartbeat(self) -> None:
+        """The periodic HEARTBEAT as set_heartbeat() says at the moment it is sent, read
+        under the send lock: an owner that changes it and sends the new one at once (a
+        mode change) is never followed by a beat of the old spec."""
+        with self._send_lock:
+            spec = self._heartbeat
+            if spec is None:
+                return
+            fields = (spec.mav_type, spec.autopilot, spec.base_mode, spec.custom_mode)
+            self._send_locked(ids.dialect.MAVLink_heartbeat_message(
+                *fields, spec.system_status, 3))
 
     def time_boot_ms(self) -> int:
         """Milliseconds since this link opened (for time_boot_ms fields we send)."""
@@ -650,7 +662,7 @@ class Link:
         self._read_ready(ready, fd_map)
         now = time.monotonic()
         if spec is not None and now >= next_beat:
-            self._send_heartbeat(spec)
+            self._send_heartbeat()
             next_beat = max(next_beat + spec.period_s, now)
         return next_beat
 

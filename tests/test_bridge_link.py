@@ -151,6 +151,29 @@ def test_heartbeat_1hz_and_peer_lost_after_3s(pool):
     assert not info.alive and info.heartbeat_age_s >= 3.0
 
 
+def test_the_periodic_heartbeat_never_follows_a_newer_one(pool):
+    """An owner that changes its heartbeat and sends the new one at once (fw-sim on a
+    mode change) is never followed by a periodic beat of the old spec."""
+    watcher, port = pool.listener(heartbeat=None)
+    beats = watcher.subscribe("HEARTBEAT", maxlen=10_000)
+    spec = HeartbeatSpec(custom_mode=0, period_s=0.01)
+    sender = pool.open(f"udpout:127.0.0.1:{port}", heartbeat=spec)
+    rng = random.Random(3)
+    for i in range(1, 200):
+        new = HeartbeatSpec(custom_mode=i, period_s=0.01)
+        sender.set_heartbeat(new)
+        sender.send(ids.dialect.MAVLink_heartbeat_message(
+            new.mav_type, new.autopilot, new.base_mode, i, new.system_status, 3))
+        time.sleep(rng.uniform(0.0, 0.012))
+    time.sleep(0.1)
+    seen = []
+    while (msg := beats.get()) is not None:
+        seen.append(msg.custom_mode)
+    assert len(seen) > 300
+    stale = [(a, b) for a, b in itertools.pairwise(seen) if b < a]
+    assert stale == [], stale[:5]
+
+
 def test_tlog_has_both_directions_for_mavlogdump(pool, tmp_path: Path):
     vehicle, port = pool.listener(heartbeat=None)
     tlog = tmp_path / "flight.tlog"
