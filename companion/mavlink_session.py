@@ -163,7 +163,7 @@ STATUS_MESSAGES = frozenset(("HEARTBEAT", "COMMAND_ACK", "STATUSTEXT"))
 PROGRESS_EVERY_S = 10.0
 """Vehicle seconds between two progress lines in the log."""
 LINK_PROBLEMS = ("bad_crc", "bad_signature", "bad_data", "lost", "dropped", "send_failures",
-                 "io_errors", "spoofed")
+                 "io_errors", "spoofed", "tcp_dropped")
 """Link counters that are logged (once each, then counted) as soon as they move."""
 log = logging.getLogger("fw-companion")
 _POLL_S = 0.05

@@ -113,10 +113,15 @@ class LinkCounters:
     """Frames a serial endpoint dropped because its transmit buffer was full: more was
     sent than baud / 10 bytes/s carries (mavlink_bridge.uart)."""
     undecoded: int = 0
-    spoofed: int = 0
-    """Frames claiming a pinned system from another address (pin_sources())."""
     """Good frames received (and counted in `received`) but not decoded: their type is
     outside Link.decode_only()."""
+    spoofed: int = 0
+    """Frames claiming a pinned system from another address (pin_sources())."""
+    tcp_dropped: int = 0
+    """Frames not sent to a TCP peer whose socket could take no more (it stopped reading,
+    or reads slower than we send); the other peers got them (mavlink_bridge.transport)."""
+    tcp_closed: int = 0
+    """TCP peers closed after taking nothing for transport.STALL_CLOSE_S."""
 
 
 class Subscription:
@@ -360,7 +365,8 @@ class Link:
             self._write_now(data, frames)
 
     def _write_now(self, data: bytes, frames: int) -> None:
-        reached = 0 if self._stop.is_set() else sum(t.write(data) for t in self._transports)
+        reached = 0 if self._stop.is_set() else sum(t.write(data, frames)
+                                                    for t in self._transports)
         with self._count_lock:
             self._n["sent"] += frames
             self._n["send_failures"] += frames if reached == 0 else 0
@@ -568,6 +574,8 @@ class Link:
             tx_dropped=sum(t.tx_dropped for t in self._transports),
             undecoded=n.get("undecoded", 0),
             spoofed=n.get("spoofed", 0),
+            tcp_dropped=sum(t.tcp_dropped for t in self._transports),
+            tcp_closed=sum(t.tcp_closed for t in self._transports),
         )
 
     @property

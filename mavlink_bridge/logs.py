@@ -44,19 +44,26 @@ def add_logging_arguments(parser: argparse.ArgumentParser) -> None:
                         help="log less (-q: warnings only, -qq: errors only)")
 
 
+LIBRARY = "mavlink_bridge"
+"""The bridge's own modules log under this name (a TCP peer closed, ...): set up with
+the tool's logger, so their lines carry the same format and level."""
+
+
 def setup_logging(prog: str, args: argparse.Namespace | None = None) -> logging.Logger:
-    """The tool's logger, writing to stderr at INFO moved by -v / -q."""
+    """The tool's logger, writing to stderr at INFO moved by -v / -q (and the bridge's
+    LIBRARY logger, the same way)."""
     verbose = getattr(args, "verbose", 0) or 0
     quiet = getattr(args, "quiet", 0) or 0
-    level = logging.INFO + 10 * (quiet - verbose)
-    logger = logging.getLogger(prog)
-    logger.setLevel(max(logging.DEBUG, min(logging.CRITICAL, level)))
-    if not any(getattr(h, "_fwuav", False) for h in logger.handlers):
-        handler = _StderrHandler()
-        handler.setFormatter(logging.Formatter(FORMAT, DATE_FORMAT))
-        handler._fwuav = True  # type: ignore[attr-defined]
-        logger.addHandler(handler)
-    logger.propagate = False
+    level = max(logging.DEBUG, min(logging.CRITICAL, logging.INFO + 10 * (quiet - verbose)))
+    for name in (LIBRARY, prog):
+        logger = logging.getLogger(name)
+        logger.setLevel(level)
+        if not any(getattr(h, "_fwuav", False) for h in logger.handlers):
+            handler = _StderrHandler()
+            handler.setFormatter(logging.Formatter(FORMAT, DATE_FORMAT))
+            handler._fwuav = True  # type: ignore[attr-defined]
+            logger.addHandler(handler)
+        logger.propagate = False
     return logger
 
 

@@ -20,14 +20,21 @@ pymavlink's mavutil because mavutil's tcpin serves one client and never accepts 
 after it leaves, its tcp client prints to stdout and spins on EOF, and it parses
 DEVICE:BAUD as UDP. Serial ports (mavlink_bridge.uart) are opened with pyserial and
 paced at baud / 10 bytes/s as a real UART sends.
+
+No write ever waits for a TCP peer (`StreamOut`): a write the peer's socket cannot take
+now is dropped whole for that peer and counted (`tcp_dropped`), as PX4 skips a message
+its link's buffer has no room for; the tail of a write the socket took only part of is
+kept and goes out first (a frame is never cut). A peer that has taken nothing for
+STALL_CLOSE_S is closed (`tcp_closed`, one log line). The other peers, and the other
+endpoints of the link, never wait for it.
 """
 
 from __future__ import annotations
 
 import contextlib
 import errno
+import logging
 import re
-import select
 import socket
 import time
 from dataclasses import dataclass
@@ -40,13 +47,21 @@ _USAGE = ("expected udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST
           "DEVICE,BAUD or pty:BAUD")
 DEFAULT_BAUD = 115200
 RECONNECT_INTERVAL_S = 1.0
-SEND_TIMEOUT_S = 0.5
+STALL_CLOSE_S = 3.0
+"""Wall seconds a TCP peer may take nothing (every write to it dropped) before it is
+closed: a ground station that stopped reading, not one that reads slowly."""
+TCP_SNDBUF_BYTES = 1 << 15
+"""Kernel send buffer asked for each TCP peer (Linux doubles it: 64 KiB, a second or two
+of telemetry). Without it Linux lets one grow to megabytes: a peer that stops reading
+would then take half a minute of stale telemetry before anything is dropped for it.
+64 KiB still fills a 10 Mbit/s link at 50 ms of round trip."""
 SERIAL_TX_BUFFER_BYTES = 512
 """Default transmit buffer of a paced serial endpoint (mavlink_bridge.uart)."""
 MAX_BAUD = 20_000_000
 _MAX_UDP_CLIENTS = 64
 _READ_CHUNK = 65536
 _UDP_RCVBUF = 1 << 20
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, slots=True)
@@ -146,8 +161,9 @@ class Transport:
     def read(self, fd: int) -> list[tuple[object, bytes]]:
         return []
 
-    def write(self, buf: bytes) -> int:
-        """Send to every current peer; returns how many peers got it."""
+    def write(self, buf: bytes, frames: int = 1) -> int:
+        """Send to every current peer (buf holds `frames` whole frames); returns how
+        many peers got it."""
         return 0
 
     def maintain(self, now_s: float) -> None:
@@ -174,6 +190,16 @@ class Transport:
     @property
     def tx_dropped(self) -> int:
         """Frames dropped because a paced endpoint's transmit buffer was full."""
+        return 0
+
+    @property
+    def tcp_dropped(self) -> int:
+        """Frames not sent to a TCP peer whose socket could take no more."""
+        return 0
+
+    @property
+    def tcp_closed(self) -> int:
+        """TCP peers closed after STALL_CLOSE_S of taking nothing."""
         return 0
 
 
@@ -224,7 +250,7 @@ class UdpTransport(Transport):
             oldest = min(self.clients, key=self.clients.__getitem__)
             del self.clients[oldest]
 
-    def write(self, buf: bytes) -> int:
+    def write(self, buf: bytes, frames: int = 1) -> int:
         targets = [self.destination] if self.destination else list(self.clients)
         sent = 0
         for addr in targets:
@@ -245,21 +271,68 @@ class UdpTransport(Transport):
         return None
 
 
-def _send_all(sock: socket.socket, buf: bytes) -> bool:
-    """Write a whole frame to a non-blocking stream, waiting up to SEND_TIMEOUT_S."""
-    view, deadline = memoryview(buf), time.monotonic() + SEND_TIMEOUT_S
-    while view:
+class StreamOut:
+    """What is sent to one TCP peer, without ever waiting for it (non-blocking socket).
+
+    A write goes out whole, or its tail (what the socket did not take) is kept and sent
+    before anything else; a write that finds the socket full, or the tail still
+    waiting, is dropped whole and its frames counted. So at most one write's tail is
+    held, and the peer only ever receives whole frames. `stalled` once the peer has
+    taken nothing for stall_close_s.
+    """
+
+    __slots__ = ("dropped", "full_since", "name", "pending", "sock", "stall_close_s")
+
+    def __init__(self, sock: socket.socket, name: str,
+                 stall_close_s: float = STALL_CLOSE_S) -> None:
+        self.sock, self.name, self.stall_close_s = sock, name, stall_close_s
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, TCP_SNDBUF_BYTES)
+        self.pending = b""
+        self.dropped = 0
+        self.full_since: float | None = None
+        """time.monotonic() of the first write dropped since one was taken."""
+
+    def write(self, buf: bytes, frames: int) -> bool | None:
+        """True when taken (sent, or its tail kept), False when dropped, None when the
+        socket failed or the peer has stalled for stall_close_s (close it)."""
         try:
-            n = sock.send(view)
-            view = view[n:]
+            if self.pending:
+                self.pending = self.pending[self.sock.send(self.pending):]
+            if not self.pending:
+                n = self.sock.send(buf)
+                if n < len(buf):
+                    self.pending = buf[n:]
+                self.full_since = None
+                return True
         except (BlockingIOError, InterruptedError):
-            left = deadline - time.monotonic()
-            if left <= 0:
-                return False
-            select.select([], [sock], [], left)
+            pass
         except OSError:
-            return False
-    return True
+            return None
+        self.dropped += frames
+        now = time.monotonic()
+        if self.full_since is None:
+            self.full_since = now
+        return False if now - self.full_since < self.stall_close_s else None
+
+    @property
+    def stalled(self) -> bool:
+        """Taking nothing for stall_close_s (so far, as of the last write)."""
+        since = self.full_since
+        return since is not None and time.monotonic() - since >= self.stall_close_s
+
+    def close_line(self, url: str) -> str:
+        """The log line of closing a stalled peer."""
+        return (f"{url}: closed {self.name}: it took nothing for {self.stall_close_s:g} s "
+                f"(not reading); {self.dropped} frames dropped for it, the other peers "
+                "were not held up")
+
+
+def _peer_name(sock: socket.socket) -> str:
+    with contextlib.suppress(OSError):
+        host, port = sock.getpeername()[:2]
+        return f"{host}:{port}"
+    return "a client"
 
 
 def _recv_stream(sock: socket.socket) -> bytes | None:
@@ -276,13 +349,16 @@ def _recv_stream(sock: socket.socket) -> bytes | None:
 class TcpClientTransport(Transport):
     """tcp:HOST:PORT - connects at open (LinkError if refused), reconnects after EOF."""
 
-    def __init__(self, endpoint: Endpoint, connect_timeout_s: float = 2.0) -> None:
+    def __init__(self, endpoint: Endpoint, connect_timeout_s: float = 2.0,
+                 stall_close_s: float = STALL_CLOSE_S) -> None:
         super().__init__(endpoint)
         self.address = _resolve(endpoint)
-        self.connect_timeout_s = connect_timeout_s
+        self.connect_timeout_s, self.stall_close_s = connect_timeout_s, stall_close_s
         self.sock: socket.socket | None = None
+        self.out: StreamOut | None = None
         self.broken = False
         self.next_attempt_s = 0.0
+        self._dropped = self._closed = 0
         try:
             self._connect(connect_timeout_s)
         except OSError as exc:
@@ -292,12 +368,20 @@ class TcpClientTransport(Transport):
         sock = socket.create_connection(self.address, timeout=timeout_s)
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         sock.setblocking(False)
+        self.out = StreamOut(sock, f"the server {self.endpoint.host}:{self.endpoint.port}",
+                             self.stall_close_s)
         self.sock, self.broken = sock, False
 
     def _drop(self) -> None:
+        out = self.out
+        if out is not None:
+            self._dropped += out.dropped
+            if out.stalled:
+                self._closed += 1
+                log.warning("%s (reconnecting)", out.close_line(self.endpoint.url))
         if self.sock is not None:
             self.sock.close()
-        self.sock = None
+        self.sock, self.out = None, None
         self.next_attempt_s = time.monotonic() + RECONNECT_INTERVAL_S
 
     def fds(self) -> list[int]:
@@ -312,14 +396,14 @@ class TcpClientTransport(Transport):
             return []
         return [(self.sock.fileno(), data)] if data else []
 
-    def write(self, buf: bytes) -> int:
-        sock = self.sock
-        if sock is None or self.broken:
+    def write(self, buf: bytes, frames: int = 1) -> int:
+        out = self.out
+        if out is None or self.broken:
             return 0
-        if _send_all(sock, buf):
-            return 1
-        self.broken = True  # closed by the I/O thread in maintain()
-        return 0
+        taken = out.write(buf, frames)
+        if taken is None:
+            self.broken = True  # closed (and reopened) by the I/O thread in maintain()
+        return 1 if taken else 0
 
     def maintain(self, now_s: float) -> None:
         if self.broken and self.sock is not None:
@@ -339,13 +423,24 @@ class TcpClientTransport(Transport):
     def connected(self) -> bool:
         return self.sock is not None
 
+    @property
+    def tcp_dropped(self) -> int:
+        out = self.out
+        return self._dropped + (out.dropped if out is not None else 0)
+
+    @property
+    def tcp_closed(self) -> int:
+        return self._closed
+
 
 class TcpServerTransport(Transport):
     """tcpin:HOST:PORT - listens; every accepted client gets every frame we send."""
 
-    def __init__(self, endpoint: Endpoint) -> None:
+    def __init__(self, endpoint: Endpoint, stall_close_s: float = STALL_CLOSE_S) -> None:
         super().__init__(endpoint)
         address = _resolve(endpoint)
+        self.stall_close_s = stall_close_s
+        self._dropped = self._closed = 0
         self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
@@ -356,7 +451,7 @@ class TcpServerTransport(Transport):
             raise LinkError(f"cannot open {endpoint.url}: {exc.strerror or exc}") from exc
         self.listener.setblocking(False)
         # Replaced, never mutated, and only by the I/O thread: writers iterate a snapshot.
-        self.clients: dict[int, socket.socket] = {}
+        self.clients: dict[int, StreamOut] = {}
         self.dead: set[int] = set()
 
     def fds(self) -> list[int]:
@@ -366,10 +461,10 @@ class TcpServerTransport(Transport):
         if fd == self.listener.fileno():
             self._accept()
             return []
-        sock = self.clients.get(fd)
-        if sock is None:
+        out = self.clients.get(fd)
+        if out is None:
             return []
-        data = _recv_stream(sock)
+        data = _recv_stream(out.sock)
         if data is None:
             self._remove(fd)
             return []
@@ -382,22 +477,28 @@ class TcpServerTransport(Transport):
             return
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         sock.setblocking(False)
-        self.clients = {**self.clients, sock.fileno(): sock}
+        out = StreamOut(sock, f"client {_peer_name(sock)}", self.stall_close_s)
+        self.clients = {**self.clients, sock.fileno(): out}
 
     def _remove(self, fd: int) -> None:
-        sock = self.clients.get(fd)
+        out = self.clients.get(fd)
         self.clients = {k: v for k, v in self.clients.items() if k != fd}
-        if sock is not None:
-            sock.close()
+        if out is not None:
+            self._dropped += out.dropped
+            if out.stalled:
+                self._closed += 1
+                log.warning("%s", out.close_line(self.endpoint.url))
+            out.sock.close()
 
-    def write(self, buf: bytes) -> int:
+    def write(self, buf: bytes, frames: int = 1) -> int:
         sent = 0
-        for fd, sock in self.clients.items():
+        for fd, out in self.clients.items():
             if fd in self.dead:
                 continue
-            if _send_all(sock, buf):
+            taken = out.write(buf, frames)
+            if taken:
                 sent += 1
-            else:
+            elif taken is None:
                 self.dead.add(fd)  # closed by the I/O thread in maintain()
         return sent
 
@@ -407,10 +508,18 @@ class TcpServerTransport(Transport):
             self.dead.discard(fd)
 
     def close(self) -> None:
-        for sock in self.clients.values():
-            sock.close()
+        for out in self.clients.values():
+            out.sock.close()
         self.clients = {}
         self.listener.close()
+
+    @property
+    def tcp_dropped(self) -> int:
+        return self._dropped + sum(out.dropped for out in self.clients.values())
+
+    @property
+    def tcp_closed(self) -> int:
+        return self._closed
 
     @property
     def local_address(self) -> tuple[str, int] | None:

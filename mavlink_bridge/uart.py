@@ -210,8 +210,8 @@ class _PacedTransport(Transport):
     def _drop(self) -> None:
         """The device went away."""
 
-    def write(self, buf: bytes) -> int:
-        return 1 if self.pacer.offer(buf) else 0
+    def write(self, buf: bytes, frames: int = 1) -> int:
+        return 1 if self.pacer.offer(buf) else 0  # the pacer counts the frames itself
 
     @property
     def capacity_Bps(self) -> float | None:

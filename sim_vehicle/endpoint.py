@@ -113,6 +113,10 @@ class RunSummary:
     bad_signature: int | None = None
     """Frames refused for their MAVLink 2 signature (unsigned, wrong key, replayed);
     None without signing."""
+    tcp_dropped: int = 0
+    """Frames not sent to a TCP client that could take no more (it stopped reading)."""
+    tcp_closed: int = 0
+    """TCP clients closed for taking nothing for transport.STALL_CLOSE_S."""
 
     def line(self) -> str:
         ratio = self.sim_s / self.wall_s if self.wall_s > 0 else math.inf
@@ -128,6 +132,8 @@ class RunSummary:
                else f"; serial tx dropped {self.serial_tx_dropped}")
             + ("" if self.bad_signature is None
                else f"; refused for their signature {self.bad_signature}")
+            + (f"; tcp dropped {self.tcp_dropped}, stalled clients closed {self.tcp_closed}"
+               if self.tcp_dropped or self.tcp_closed else "")
         )
 
 
@@ -455,4 +461,5 @@ class VehicleEndpoint:
             bad_signature=link.bad_signature if self._signed else None,
             serial_tx_dropped=(link.tx_dropped if any(self.link.capacities_Bps())
                                else None),
+            tcp_dropped=link.tcp_dropped, tcp_closed=link.tcp_closed,
         )  # fmt: skip

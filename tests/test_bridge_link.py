@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
 import itertools
+import logging
 import os
 import random
 import re
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -413,3 +416,169 @@ def test_foreground_reads_in_the_caller_and_keeps_the_heartbeat(pool):
         assert len(beats) == 3
     vehicle.send(statustext(41))  # back to the I/O thread: recv() sees it unpumped
     assert [m.text for m in received_of(companion, "STATUSTEXT", 1)] == ["msg 41"]
+
+
+# -- a TCP peer that stops reading ----------------------------------------------------
+def _frames(n: int) -> list[bytes]:
+    enc = ids.dialect.MAVLink(None, srcSystem=1, srcComponent=1)
+    out = []
+    for i in range(n):
+        out.append(statustext(i).pack(enc))
+        enc.seq = (enc.seq + 1) % 256
+    return out
+
+
+def _parsed(data: bytes) -> tuple[list[str], int]:
+    """The STATUSTEXTs in a byte stream, and the bytes that were not a whole frame."""
+    parser = ids.dialect.MAVLink(None)
+    parser.robust_parsing = True
+    texts, bad = [], 0
+    for msg in parser.parse_buffer(bytes(data)) or []:
+        if msg.get_type() == "BAD_DATA":
+            bad += len(msg.data)
+        else:
+            texts.append(msg.text)
+    return texts, bad
+
+
+def _tcp_pair(rcvbuf: int = 4096) -> tuple[socket.socket, socket.socket]:
+    """(ours, theirs): a localhost TCP connection, ours non-blocking, theirs with a small
+    receive buffer."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as listener:
+        listener.bind(("127.0.0.1", 0))
+        listener.listen(1)
+        theirs = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        theirs.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
+        theirs.connect(listener.getsockname())
+        ours, _ = listener.accept()
+    ours.setblocking(False)
+    return ours, theirs
+
+
+def test_a_stream_write_never_waits_and_never_cuts_a_frame():
+    """StreamOut: a write the socket takes part of keeps its tail (sent first next
+    time), one that finds no room, or a tail still waiting, is dropped whole and counted;
+    full for stall_close_s, the writer is told to close it."""
+    from mavlink_bridge.transport import StreamOut
+
+    ours, theirs = _tcp_pair()
+    try:
+        out = StreamOut(ours, "peer", stall_close_s=0.3)
+        big = bytes(range(256)) * 2000  # 512 kB: more than the socket takes at once
+        t0 = time.perf_counter()
+        assert out.write(big, 7) is True
+        assert 0 < len(out.pending) < len(big)
+        taken, results = [big], []
+        for i in range(20):
+            buf = bytes([i]) * 1500
+            results.append(out.write(buf, 3))
+            if results[-1]:
+                taken.append(buf)
+        assert time.perf_counter() - t0 < 0.05
+        assert results == [False] * 20 and out.dropped == 60
+        # the peer reads: the tail goes out first, whole, then the next writes
+        theirs.setblocking(False)
+        got = bytearray()
+        deadline = time.monotonic() + 5.0
+        while out.pending or len(got) < sum(map(len, taken)):
+            assert time.monotonic() < deadline
+            with contextlib.suppress(BlockingIOError):
+                got += theirs.recv(1 << 20)
+            if out.pending and out.write(b"\xff" * 10, 1):
+                taken.append(b"\xff" * 10)
+        assert bytes(got) == b"".join(taken)
+        assert out.full_since is None and not out.stalled
+        # full, and so for stall_close_s: the writer is told to close it
+        start = time.monotonic()
+        while out.write(b"\x00" * 100_000, 1) is not None:
+            assert time.monotonic() - start < 5.0
+        assert out.stalled and time.monotonic() - start >= 0.3
+    finally:
+        ours.close()
+        theirs.close()
+
+
+def test_a_tcp_client_that_stops_reading_holds_up_no_one():
+    """tcpin with two clients: one reads everything, one never reads (a small receive
+    buffer). No write waits; the reader gets every frame in order; the staller's frames
+    are dropped whole and counted, it is closed after stall_close_s (one log line), and
+    what it did receive parses as whole frames."""
+    from mavlink_bridge.transport import TcpServerTransport
+
+    server = TcpServerTransport(parse_url("tcpin:127.0.0.1:0"), stall_close_s=0.5)
+    port = server.local_address[1]
+    staller = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    staller.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    staller.connect(("127.0.0.1", port))
+    reader = socket.create_connection(("127.0.0.1", port))
+    got, stop = bytearray(), threading.Event()
+
+    def read() -> None:
+        reader.settimeout(0.05)
+        while not stop.is_set():
+            try:
+                data = reader.recv(65536)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            if not data:
+                return
+            got.extend(data)
+
+    thread = threading.Thread(target=read, daemon=True)
+    thread.start()
+    handler = logging.Handler()
+    lines: list[str] = []
+    handler.emit = lambda record: lines.append(record.getMessage())  # type: ignore[method-assign]
+    logging.getLogger("mavlink_bridge.transport").addHandler(handler)
+    try:
+        assert wait_until(lambda: server.read(server.listener.fileno()) == [] and len(
+            server.clients) == 2, 2.0, 0.01)
+        frames = _frames(30_000)
+        per_write = 20  # a batch of ~1 kB, as Link.batch() writes
+        slowest, written, t_start = 0.0, 0, time.monotonic()
+        for i in range(0, len(frames), per_write):
+            chunk = frames[i:i + per_write]
+            t0 = time.perf_counter()
+            server.write(b"".join(chunk), len(chunk))
+            slowest = max(slowest, time.perf_counter() - t0)
+            written += len(chunk)
+            server.maintain(time.monotonic())
+            if server.tcp_closed:
+                break
+            time.sleep(0.0005)
+        closed_after_s = time.monotonic() - t_start
+        assert server.tcp_closed == 1, (server.tcp_dropped, closed_after_s)
+        assert len(server.clients) == 1
+        dropped = server.tcp_dropped
+        assert dropped > 0
+        assert slowest < 0.01, slowest
+        stop.set()
+        thread.join(2.0)
+        with contextlib.suppress(TimeoutError):
+            reader.settimeout(0.5)
+            while data := reader.recv(65536):
+                got.extend(data)
+        texts, bad = _parsed(got)
+        assert bad == 0 and texts == [f"msg {i}" for i in range(written)]
+        # the staller: closed by the server; what it got is whole frames, none twice
+        staller.settimeout(2.0)
+        stalled = bytearray()
+        while data := staller.recv(65536):
+            stalled.extend(data)
+        texts, bad = _parsed(stalled)
+        assert texts == [f"msg {i}" for i in range(len(texts))]
+        # a kept tail is lost with the connection: at most one write's frames uncounted
+        assert 0 <= written - len(texts) - dropped <= per_write, (written, len(texts), dropped)
+        assert bad < 300  # the cut frame of that tail at most
+        assert len(lines) == 1 and "it took nothing for 0.5 s" in lines[0], lines
+        print(f"stalled client: {len(stalled)} bytes taken before it filled, {dropped} of "
+              f"{written} frames dropped, closed {closed_after_s:.2f} s after the first "
+              f"write; slowest write {slowest * 1e3:.2f} ms")
+    finally:
+        logging.getLogger("mavlink_bridge.transport").removeHandler(handler)
+        stop.set()
+        reader.close()
+        staller.close()
+        server.close()

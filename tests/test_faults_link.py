@@ -3,14 +3,18 @@
 The fault proxy (fwuav_tools.faultlink) sits between them: fw-sim --out udpout:PROXY,
 the proxy forwards to the companion's udpin port and relays its replies. A ground
 station on fw-sim's TCP port watches the vehicle's clock, altitude and mode (a third
-party: it does not go through the proxy).
+party: it does not go through the proxy). Also: a TCP client of fw-sim that stops
+reading.
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
+import re
 import signal
+import socket
 import time
 from pathlib import Path
 
@@ -227,3 +231,107 @@ def test_kill_9_of_the_companion_fails_safe_and_a_new_one_takes_over(tmp_path) -
     times = _tlog_times(tlog1)
     assert len(times) > 1000
     assert killed_wall - times[-1] <= 1.0, killed_wall - times[-1]
+
+
+# -- a TCP client that stops reading -----------------------------------------------------
+def _fly_beside_tcp_clients(tmp: Path, stall: bool, duration_s: float = 60.0) -> dict:
+    """fw-sim at x5, the companion over UDP, a ground station reading fw-sim's TCP port
+    and, with `stall`, a second TCP client that connects once the companion is in
+    OFFBOARD and never reads (a 4 kB receive buffer: it fills at once)."""
+    port = free_port()
+    sim = start_fw_sim(port, SPEEDUP)
+    report = tmp / f"report-{stall}.json"
+    comp = start_companion("--connect", f"udpin:127.0.0.1:{port}", "--duration",
+                           f"{duration_s:g}", "--report", str(report))
+    gcs = staller = None
+    try:
+        gcs = GroundStation(sim.tcp_port)  # type: ignore[attr-defined]
+        engaged = gcs.wait_mode("OFFBOARD", 30.0)
+        if stall:
+            staller = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            staller.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+            staller.connect(("127.0.0.1", sim.tcp_port))  # type: ignore[attr-defined]
+        _, comp_err = comp.communicate(timeout=duration_s / SPEEDUP + 40)
+        received = b""
+        if staller is not None:  # closed by fw-sim: what it took, to the end
+            staller.settimeout(2.0)
+            while data := staller.recv(65536):
+                received += data
+    finally:
+        if gcs is not None:
+            gcs.close()
+        if staller is not None:
+            staller.close()
+        stop_process(comp)
+        sim_out, sim_err = stop_gently(sim)
+    return {"rc": comp.returncode, "report": json.loads(report.read_text()), "comp_err":
+            comp_err, "sim_err": sim_out + sim_err, "gcs": gcs, "engaged": engaged,
+            "received": received}
+
+
+def _pace(gcs: GroundStation, t0_s: float, t1_s: float) -> dict[str, float]:
+    """How the vehicle clock ran, as a reading ground station saw it between t0_s and
+    t1_s: the vehicle/wall ratio and the longest wall gap between two samples."""
+    samples = [(mono, t) for mono, t, _ in gcs.seen.samples if t0_s <= t <= t1_s]
+    gaps = [b[0] - a[0] for a, b in itertools.pairwise(samples)]
+    return {"ratio": (samples[-1][1] - samples[0][1]) / (samples[-1][0] - samples[0][0]),
+            "max_gap_wall_s": max(gaps), "samples": len(samples)}
+
+
+_TCP_SUMMARY = re.compile(r"tcp dropped (\d+), stalled clients closed (\d+)")
+
+
+@pytest.fixture(scope="module")
+def clean_tcp_flight(tmp_path_factory) -> dict:
+    return _fly_beside_tcp_clients(tmp_path_factory.mktemp("clean"), stall=False)
+
+
+def test_a_tcp_client_that_stops_reading_does_not_stall_fw_sim(tmp_path,
+                                                                clean_tcp_flight) -> None:
+    """fw-sim never waits for a TCP client: the one that stops reading has its frames
+    dropped (counted) and is closed after STALL_CLOSE_S; the companion's flight over UDP,
+    the reading ground station and the vehicle clock go on as in a clean flight."""
+    f, clean = _fly_beside_tcp_clients(tmp_path, stall=True), clean_tcp_flight
+    for run in (clean, f):
+        assert run["rc"] == 0, run["comp_err"][-2000:]
+        assert run["report"]["end_reason"] == "duration"
+        assert sim_summary(run["sim_err"])["offboard_losses"] == 0
+    tcp = _TCP_SUMMARY.search(f["sim_err"])
+    assert tcp is not None, f["sim_err"][-1500:]
+    dropped, closed = int(tcp.group(1)), int(tcp.group(2))
+    assert closed == 1 and dropped > 1000, tcp.group(0)
+    assert re.search(r"mavlink_bridge.transport: tcpin:127.0.0.1:\d+: closed client "
+                     r"127.0.0.1:\d+: it took nothing for 3 s", f["sim_err"]), f["sim_err"][-1500:]
+    assert _TCP_SUMMARY.search(clean["sim_err"]) is None
+    texts, bad = _whole_frames(f["received"])
+    assert texts > 100 and bad == 0  # the staller got whole frames only, then EOF
+    a0 = f["engaged"][1]
+    pace, clean_pace = _pace(f["gcs"], a0, a0 + 55.0), _pace(clean["gcs"], clean["engaged"][1],
+                                                             clean["engaged"][1] + 55.0)
+    r, c = f["report"], clean["report"]
+    print(f"stalled TCP client: {dropped} frames dropped for it, closed; {len(f['received'])} "
+          f"bytes taken before it filled; RMSE after 20 s {r['rmse_settled_m'] * 1000:.2f} mm "
+          f"(clean {c['rmse_settled_m'] * 1000:.2f} mm); vehicle clock x{pace['ratio']:.3f} "
+          f"(clean x{clean_pace['ratio']:.3f}), longest gap at the reading ground station "
+          f"{pace['max_gap_wall_s'] * 1000:.1f} ms wall (clean "
+          f"{clean_pace['max_gap_wall_s'] * 1000:.1f} ms); missed steps {r['missed_steps']} "
+          f"(clean {c['missed_steps']})")
+    assert abs(r["rmse_settled_m"] - c["rmse_settled_m"]) <= 0.01, f["comp_err"][-3000:]
+    assert abs(pace["ratio"] - SPEEDUP) <= 0.05 * SPEEDUP
+    assert pace["max_gap_wall_s"] <= 0.1  # a 0.5 s stall per full client before
+    assert pace["samples"] >= 0.95 * 55.0 * 100
+
+
+def _whole_frames(data: bytes) -> tuple[int, int]:
+    """Frames in a byte stream, and bytes of it that were not a whole frame."""
+    from mavlink_bridge import ids
+
+    parser = ids.dialect.MAVLink(None)
+    parser.robust_parsing = True
+    frames = bad = 0
+    for msg in parser.parse_buffer(data) or []:
+        if msg.get_type() == "BAD_DATA":
+            bad += len(msg.data)
+        else:
+            frames += 1
+    return frames, bad
