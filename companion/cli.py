@@ -8,7 +8,10 @@ operator allows, takes the control mode (OFFBOARD on PX4, GUIDED on ArduPlane), 
 trajectory anchored where the vehicle is when control starts, and at the end (duration
 of vehicle time, Ctrl-C, SIGTERM) hands back to the mode it took the vehicle from and
 writes its report. Should anyone else change the mode (pilot, ground station, failsafe),
-it stops at once, commands nothing and exits 5. With --identify it flies a 40 s step
+it stops at once, commands nothing and exits 5; with --retake N it takes control back,
+up to N times, only after the autopilot's own failsafe for a lost link (to a
+--from-modes mode, no pilot's mode, no ground station's command: docs/companion.md).
+With --identify it flies a 40 s step
 test instead and prints the inner loop's lags as the MPC's gains (companion/identify.py).
 
 Exit status:
@@ -55,6 +58,7 @@ from companion.mavlink_session import (
     SessionOutcome,
 )
 from companion.report import build_report, check_writable, write_report
+from companion.retake import MAX_RETAKES
 from companion.trajectories import SegmentPath, load_trajectory
 from companion.zenoh_out import ZenohTelemetry
 from mavlink_bridge import ids
@@ -86,6 +90,12 @@ def _positive(text: str) -> float:
     return value
 
 
+def _retakes(text: str) -> int:
+    if not (text.isdigit() and 1 <= int(text) <= MAX_RETAKES):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a count 1..{MAX_RETAKES}")
+    return int(text)
+
+
 def _system_id(text: str) -> int:
     if not (text.isdigit() and 1 <= int(text) <= 255):
         raise argparse.ArgumentTypeError(f"{text!r} is not a system id 1..255")
@@ -113,6 +123,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--from-modes", metavar="MODE[,MODE]",
                    help="modes the companion may take the vehicle from (default: the hold "
                         "mode, AUTO_LOITER on PX4, LOITER on ArduPlane)")
+    p.add_argument("--retake", type=_retakes, nargs="?", const=1, default=0, metavar="N",
+                   help="after the autopilot's own link-loss failsafe changed the mode (the "
+                        "link went silent, the mode changed within the silence, to one of "
+                        "--from-modes, no pilot's mode, no other system's mode command "
+                        "seen), check the vehicle again, take the control mode again and "
+                        "fly the trajectory anchored where the vehicle is, at most N times "
+                        "(N omitted: 1; default: never, exit 5 as for any takeover)")
     p.add_argument("--handback-mode", metavar="MODE",
                    help="mode to hand back to at the end (default: the one taken from)")
     p.add_argument("--dry-run", action="store_true",
@@ -226,7 +243,7 @@ def _flight_plan(args: argparse.Namespace) -> tuple[Controller, SegmentPath, Ses
               "timeout_s": args.timeout, "status_line": sys.stderr.isatty(),
               "dry_run": args.dry_run, "stream_requests": not args.no_stream_requests,
               "strict_rate": args.strict_rate, "max_sample_age_s": args.max_sample_age,
-              "predict": args.predict,
+              "predict": args.predict, "retake": args.retake,
               "fence": None if args.fence is None else _flagged("--fence", Fence.parse,
                                                                 args.fence)}
     if args.rate is not None:

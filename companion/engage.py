@@ -102,6 +102,8 @@ class Takeover:
     """Who asked, when the vehicle's COMMAND_ACK to another system showed it."""
     statustext: list[str] = field(default_factory=list)
     """The vehicle's STATUSTEXTs of the last seconds (a failsafe says why)."""
+    not_retaken: str = ""
+    """With --retake: why control was not taken back ('' without --retake)."""
 
     def line(self) -> str:
         texts = f"; vehicle said: {' | '.join(self.statustext)}" if self.statustext else ""
@@ -110,7 +112,7 @@ class Takeover:
 
     def as_dict(self) -> dict[str, object]:
         return {"mode": self.mode, "vehicle_time_s": self.vehicle_time_s, "by": self.by,
-                "statustext": list(self.statustext)}
+                "statustext": list(self.statustext), "not_retaken": self.not_retaken}
 
 
 @dataclass(frozen=True, slots=True)

@@ -59,7 +59,10 @@ class TrackingSample:
 
 @dataclass
 class TrackingStats:
-    """Running sums for RMSE, settled RMSE, cross-track RMSE, max error, compute."""
+    """Running sums for RMSE, settled RMSE, cross-track RMSE, max error, compute.
+
+    The settled RMSE takes the samples settle_s or more after `t0_s`: the first sample,
+    or the first one after FlightLoop.restart (control taken again)."""
 
     settle_s: float = 20.0
     t0_s: float | None = None
@@ -104,6 +107,10 @@ class TrackingStats:
         return statistics.median(ordered), p99
 
 
+Pending = tuple[VehicleState, ReferencePoint, float]
+"""A stepped sample's scoring: the state scored, its reference, the compute time (us)."""
+
+
 class FlightLoop:
     """Steps a controller on each sample and scores it against the trajectory."""
 
@@ -120,7 +127,7 @@ class FlightLoop:
         self.diverged = False
         self.last: TrackingSample | None = None
         self._started = False
-        self._pending: tuple[VehicleState, ReferencePoint, float] | None = None
+        self._pending: Pending | None = None
 
     def on_state(self, state: VehicleState, truth: VehicleState | None = None
                  ) -> GuidanceCommand:
@@ -158,6 +165,26 @@ class FlightLoop:
         pending, self._pending = self._pending, None
         if pending is not None:
             self._score(*pending)
+
+    def take_pending(self) -> Pending | None:
+        """The last command_for() sample's score, unscored, for score() later: a sample
+        flown while it is not known whether the vehicle flies the companion's setpoints
+        (the mode after a link silence) is scored only once that is known."""
+        pending, self._pending = self._pending, None
+        return pending
+
+    def score(self, pending: Pending) -> None:
+        """Score a sample take_pending() held back."""
+        self._score(*pending)
+
+    def restart(self, trajectory: Trajectory) -> None:
+        """Fly another trajectory from the next sample on (control taken again): the
+        controller is reset on that sample as on the first, and the settled score
+        starts settle_s after it; the scores so far are kept."""
+        self.score_pending()
+        self.trajectory = trajectory
+        self._started = False
+        self.stats.t0_s = None
 
     def _score(self, state: VehicleState, ref: ReferencePoint, compute_us: float) -> None:
         err = math.hypot(state.north_m - ref.north_m, state.east_m - ref.east_m)

@@ -26,7 +26,11 @@ Phases:
    through the dialect's setpoint writer (companion.setpoint_writers). The flight ends
    after `duration_s` of vehicle time, on `stop()` (signals), on telemetry silence
    longer than `timeout_s`, on divergence, or when the vehicle leaves the control mode
-   by anyone else's action (pilot, ground station, failsafe): control taken away;
+   by anyone else's action (pilot, ground station, failsafe): control taken away.
+   With `retake` N, a change that was the autopilot's own failsafe after a link loss
+   (companion.retake has the rules) is undone up to N times: the pre-engage checks
+   again, the control mode taken as in 5, the trajectory anchored again where the
+   vehicle is, the flight's end unchanged;
 7. the end: only a flight the companion ended itself (duration, stop, divergence) is
    handed back, to `handback_mode` or else the mode the vehicle was taken from. A flight
    whose control was taken away, or whose telemetry was lost, commands nothing more.
@@ -68,9 +72,17 @@ from companion.engage import (
     Takeover,
     pre_engage_problem,
 )
-from companion.flight_loop import DIVERGED_M, FlightLoop, FlightResult, TrackingSample, result_of
+from companion.flight_loop import (
+    DIVERGED_M,
+    FlightLoop,
+    FlightResult,
+    Pending,
+    TrackingSample,
+    result_of,
+)
 from companion.missions import GeoTrajectory, resolve_trajectory
 from companion.prediction import lead_s, predict
+from companion.retake import MAX_RETAKES, LinkLossWatch, Retake, retake_refusal
 from companion.session_support import Background, StatusLine, StatusTexts, Tally
 from companion.setpoint_writers import (
     WRITERS,
@@ -241,6 +253,9 @@ class SessionConfig:
     """Stop the UNREAD_STREAMS on this link (with the stream requests); None: unless an
     on_frame observer republishes the telemetry (the Zenoh relay). Off by default until
     the CLI offers it: the stream requests a flight sends are part of its contract."""
+    retake: int = 0
+    """Take control back this many times at most after the autopilot's own link-loss
+    failsafe changed the mode (companion.retake); 0: never, the takeover rules."""
 
     def __post_init__(self) -> None:
         if self.autopilot not in AUTOPILOT_CHOICES:
@@ -255,6 +270,9 @@ class SessionConfig:
                 raise ConfigError(f"{name}: must be a number > 0, got {value!r}")
         if not 0.0 <= self.max_lag_s <= 10.0:
             raise ConfigError(f"max_lag_s: must be in [0, 10], got {self.max_lag_s!r}")
+        if not (isinstance(self.retake, int) and 0 <= self.retake <= MAX_RETAKES):
+            raise ConfigError(f"--retake: must be a whole number in 0..{MAX_RETAKES}, got "
+                              f"{self.retake!r}")
         if not 0.0 <= self.offboard_stream_s <= 60.0:
             raise ConfigError(f"offboard_stream_s: must be in [0, 60], got "
                               f"{self.offboard_stream_s!r}")
@@ -323,6 +341,8 @@ class SessionOutcome:
     reordered_samples: int = 0
     """LOCAL_POSITION_NED or ATTITUDE older than one already taken (a reordering link):
     not flown on."""
+    retakes: tuple[Retake, ...] = ()
+    """Each time control was taken back after the autopilot's link-loss failsafe."""
 
     @property
     def clean(self) -> bool:
@@ -366,6 +386,10 @@ class CompanionSession:
         self._texts = StatusTexts()
         self._recent_texts: collections.deque[tuple[float, str]] = collections.deque(maxlen=8)
         self._foreign_mode_ack = ""
+        self._foreign_mode_acks = 0
+        self._watch: LinkLossWatch | None = None
+        self._held: list[Pending] = []
+        self.retakes: list[Retake] = []
         self._link_logged: set[str] = set()
         self._link_base: LinkCounters | None = None
         self._would_refuse = ""
@@ -459,6 +483,8 @@ class CompanionSession:
             if not stamps:
                 return
             newest_s, oldest_s = stamps[-1] / 1000.0, (stamps[-1] - lag_ms) / 1000.0 - 1e-9
+            if self._watch is not None:  # in arrival order, before the status jumps ahead
+                self._watch.scan(msgs)
             status = [m for m in msgs if m.get_type() in STATUS_MESSAGES]
             if status:  # a mode change is known as soon as it is received: no sample of
                 for msg in status:  # this batch is flown after it
@@ -540,6 +566,7 @@ class CompanionSession:
             self._rejected_vehicle += 1
             self._reason(f"command {command} {ids.MAV_RESULT_NAMES.get(result, result)}")
         elif command in MODE_COMMANDS and not ours and result == ids.MAV_RESULT_ACCEPTED:
+            self._foreign_mode_acks += 1
             self._foreign_mode_ack = (f"system {msg.target_system} component "
                                       f"{msg.target_component} (mode command {command} ACKed)")
 
@@ -576,7 +603,7 @@ class CompanionSession:
             try:
                 if self.config.dry_run:
                     return self._fly(self._dry_check())
-                self._check_vehicle()
+                self.engaged_from = self._check_vehicle()
                 state = self._engage()
                 return self._fly(state)
             finally:
@@ -716,8 +743,9 @@ class CompanionSession:
                  "projection)", self._origin_msg.get_type(), origin.lat_deg, origin.lon_deg,
                  origin.alt_msl_m, self.profile.name)
 
-    def _check_vehicle(self) -> None:
-        """The pre-engage checks on the newest telemetry (EngageRefused on a failure)."""
+    def _check_vehicle(self) -> str:
+        """The pre-engage checks on the newest telemetry (EngageRefused on a failure); the
+        mode the vehicle is in."""
         assert self.profile is not None
         state = self._newest(self.config.timeout_s)
         age = time.perf_counter() - self._t_rx if state is not None else math.inf
@@ -725,9 +753,9 @@ class CompanionSession:
         if problem:
             raise EngageRefused(f"refused: {problem}")
         assert self.status is not None and state is not None
-        self.engaged_from = self.status.mode
         log.info("checks passed: armed, altitude %.1f m, airspeed %.1f m/s, mode %s",
-                 state.altitude_m, state.airspeed_mps, self.engaged_from)
+                 state.altitude_m, state.airspeed_mps, self.status.mode)
+        return self.status.mode
 
     def _dry_check(self) -> VehicleState:
         """A dry run's checks: said, never acted on; the first sample to fly on."""
@@ -758,6 +786,7 @@ class CompanionSession:
         request: Background | None = None
         last = "no telemetry"
         next_try = next_hold_s = 0.0
+        foreign_acks = self._foreign_mode_acks
         while True:
             if self._stop.is_set():
                 raise Interrupted(f"stopped before {profile.control_mode} was accepted")
@@ -769,6 +798,9 @@ class CompanionSession:
             if mode not in allowed:
                 raise ControlTaken(f"vehicle went to {mode} while the companion was taking "
                                    "it; nothing more commanded")
+            if self._foreign_mode_acks != foreign_acks:
+                raise ControlTaken(f"a mode command from {self._foreign_mode_ack} while the "
+                                   "companion was taking the vehicle; nothing more commanded")
             if request is not None and request.done:
                 if request.result.accepted:
                     self._mode_acked_at = time.monotonic()
@@ -803,21 +835,34 @@ class CompanionSession:
             self._rejected_local += 1
             self._reason(f"not sent: {exc.reason}")
 
+    def _anchored(self, anchor: VehicleState, what: str) -> SegmentPath:
+        """The trajectory anchored on this sample (position, course, vehicle time), said
+        in the log; the setpoint writer starts afresh and the control mode is ours."""
+        assert self.writer is not None and self.profile is not None
+        path = self.path.anchored(anchor.north_m, anchor.east_m, anchor.course_rad,
+                                  anchor.time_s)
+        self.writer.reset()
+        self._control_seen = False
+        if self._watch is not None:
+            self._watch.restart(self.profile.control_mode, anchor.time_s)
+        log.info("%s: anchored at north %.1f m east %.1f m, course %.1f deg, vehicle time "
+                 "%.2f s", what, anchor.north_m, anchor.east_m,
+                 math.degrees(anchor.course_rad), anchor.time_s)
+        return path  # type: ignore[return-value]
+
     def _fly(self, anchor: VehicleState) -> SessionOutcome:
         cfg, writer = self.config, self.writer
         assert writer is not None and self.profile is not None
-        path = self.path.anchored(anchor.north_m, anchor.east_m, anchor.course_rad,
-                                  anchor.time_s)
+        if cfg.retake and not cfg.dry_run:
+            self._watch = LinkLossWatch(self.target.system_id, self.target.component_id,
+                                        self.profile.control_mode, anchor.time_s)
+        path = self._anchored(anchor, f"flying {self.controller.name} for "
+                                      f"{cfg.duration_s:g} s")
         self._anchor_ne = (anchor.north_m, anchor.east_m)
         # a dry run's vehicle does not follow: its error grows without bound
         diverged_m = math.inf if cfg.dry_run else cfg.diverged_m
         loop = self.loop = FlightLoop(self.controller, path, diverged_m=diverged_m)
-        writer.reset()
-        self._control_seen = False
         self._log_link_problems()  # the counters at the start of the flight
-        log.info("flying %s for %g s: anchored at north %.1f m east %.1f m, course %.1f deg, "
-                 "vehicle time %.2f s", self.controller.name, cfg.duration_s, anchor.north_m,
-                 anchor.east_m, math.degrees(anchor.course_rad), anchor.time_s)
         tally = Tally(anchor.time_s, self._period_s)
         decoder = self.decoder
         before = (decoder.stale_airspeed, decoder.reordered)
@@ -873,7 +918,7 @@ class CompanionSession:
             control_rate_hz=self._rate_hz, bandwidth=self.bandwidth,
             timesync=self.sync.summary(), stale_samples=self.stale_samples,
             fence_breach=self.fence_breach, predicted_samples=self.predicted_samples,
-            reordered_samples=reordered)
+            reordered_samples=reordered, retakes=tuple(self.retakes))
 
     def _fly_samples(self, loop: FlightLoop, anchor: VehicleState, tally: Tally,
                      status: StatusLine, end_s: float) -> str:
@@ -885,8 +930,17 @@ class CompanionSession:
             if state.time_s >= next_progress_s:
                 next_progress_s += PROGRESS_EVERY_S
                 self._progress(state.time_s - anchor.time_s, loop, tally)
+            if self._held:
+                self._score_held(loop)
             reason = self._why_stop(loop, state)
-            if reason:
+            if reason == "control taken away" and self.config.retake:
+                retaken = self._retake(loop, tally, state)
+                if retaken is None:
+                    return reason
+                state, t_rx = retaken, self._t_rx
+                if state.time_s >= end_s:
+                    return "duration"
+            elif reason:
                 return reason
             self._step(loop, state, t_rx, tally)
             status.show(state.time_s - anchor.time_s, loop.last, tally)
@@ -912,7 +966,12 @@ class CompanionSession:
             self._rejected_local += 1
             self._reason(f"not sent: {exc.reason}")
         latency_us = (time.perf_counter() - t_rx) * 1e6
-        loop.score_pending()
+        if self._watch is not None and self._watch.unconfirmed:
+            pending = loop.take_pending()  # scored once a heartbeat says the mode is ours
+            if pending is not None:
+                self._held.append(pending)
+        else:
+            loop.score_pending()
         tally.add(state.time_s, latency_us)
         for observe in self.on_sample:
             observe(state, command, loop.last, latency_us)  # type: ignore[arg-type]
@@ -950,13 +1009,82 @@ class CompanionSession:
             self._control_seen = True
             return ""
         if self._control_seen or self._status_at > self._mode_acked_at + TAKEOVER_GRACE_S:
-            now = time.monotonic()
-            texts = [t for at, t in self._recent_texts if now - at <= 5.0]
-            self.takeover = Takeover(status.mode, state.time_s,
-                                     self._foreign_mode_ack or "the autopilot or its pilot",
-                                     texts)
+            self.takeover = self._takeover(state.time_s)
             return "control taken away"
         return ""
+
+    def _takeover(self, time_s: float) -> Takeover:
+        """What the companion saw when the vehicle left its mode (now, at time_s)."""
+        now = time.monotonic()
+        texts = [t for at, t in self._recent_texts if now - at <= 5.0]
+        mode = self.status.mode if self.status is not None else ""
+        return Takeover(mode, time_s, self._foreign_mode_ack or "the autopilot or its pilot",
+                        texts)
+
+    def _score_held(self, loop: FlightLoop) -> None:
+        """Once a heartbeat after a silence says the mode is still ours, score the
+        samples flown meanwhile (another mode: _retake drops them)."""
+        watch = self._watch
+        assert watch is not None and self.profile is not None
+        if not watch.unconfirmed and watch.mode == self.profile.control_mode:
+            for pending in self._held:
+                loop.score(pending)
+            self._held.clear()
+
+    def _retake_refusal(self) -> str:
+        """Why the takeover just seen must stand (companion.retake), '' to retake; on the
+        vehicle's present mode: one that moved on since the silence is refused."""
+        assert self.profile is not None and self._watch is not None
+        return retake_refusal(
+            left=self.config.retake - len(self.retakes), foreign_ack=self._foreign_mode_ack,
+            mode=self.status.mode if self.status is not None else "",
+            allowed=self.config.limits.allowed_modes(self.profile), profile=self.profile,
+            silence=self._watch.silence)
+
+    def _retake(self, loop: FlightLoop, tally: Tally, seen: VehicleState
+                ) -> VehicleState | None:
+        """Take control back after the autopilot's own link-loss failsafe: the checks
+        and the engage of the first time, the trajectory anchored again where the
+        vehicle is. The new anchor sample, or None when the takeover stands (its
+        `not_retaken` says why; nothing more is commanded)."""
+        takeover, watch = self.takeover, self._watch
+        assert takeover is not None and watch is not None and self.profile is not None
+        unscored = len(self._held)
+        self._held.clear()
+        why = self._retake_refusal()
+        if why:
+            takeover.not_retaken = why
+            log.warning("not retaking: %s", why)
+            return None
+        silence = watch.silence
+        assert silence is not None
+        log.warning("retaking (%d of %d): the vehicle went to %s while the link was silent "
+                    "for %.2f s (vehicle %.2f-%.2f s): the autopilot's own link-loss "
+                    "failsafe, no other system commanded a mode", len(self.retakes) + 1,
+                    self.config.retake, takeover.mode, silence.length_s, silence.start_s,
+                    silence.end_s)
+        try:
+            self._check_vehicle()
+            why = self._retake_refusal()  # what the checks read may have changed it
+            if why:
+                raise EngageRefused(why)
+            anchor = self._engage()
+        except (EngageRefused, ControlTaken, Interrupted) as exc:
+            mode = takeover.mode
+            if isinstance(exc, ControlTaken):
+                self.takeover = takeover = self._takeover(seen.time_s)
+            takeover.not_retaken = f"retake failed: {exc}"
+            log.warning("not retaken: %s; control stays with %s, nothing more commanded",
+                        exc, self.status.mode if self.status is not None else mode)
+            return None
+        retake = Retake(takeover.mode, silence.start_s, silence.end_s, seen.time_s, anchor,
+                        unscored)
+        self.retakes.append(retake)
+        self.takeover = None
+        loop.restart(self._anchored(anchor, f"retaken from {retake.mode} after "
+                                            f"{retake.uncontrolled_s:.2f} s without control"))
+        tally.last_s = anchor.time_s - self._period_s  # the time without control is not missed
+        return anchor
 
     def _progress(self, t_s: float, loop: FlightLoop, tally: Tally) -> None:
         """One progress line (every PROGRESS_EVERY_S of vehicle time, off the hot path's

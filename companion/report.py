@@ -12,17 +12,23 @@ Keys of the JSON (NaN is written as null):
     missed_steps                       samples lost or dropped: a gap of more than
                                        1.5 expected periods counts the periods missing
     rejected_setpoints                 vehicle STATUSTEXT "rejected" + ones not encoded
-plus: rmse_settled_m, compute_us_median/p99, wall_s, end_reason, handback,
-skipped_samples (received but dropped: more than max_lag_s behind the newest; they are
-among the missed), late_samples (flown while a newer one was already waiting: the loop
-was catching up), stale_airspeed_samples (samples whose airspeed was unknown: VFR_HUD
-older than 1 s; laws that read it flew on the ground speed), reject_reasons, anchor
-(the vehicle state the trajectory started from), target (system, component), streams
-(the answer to each stream-rate request), identified (--identify: the fitted lags
-tau_airspeed_s and tau_course_s, else null), engaged_from (the mode the vehicle was taken
-from), handback_mode (the mode asked for at the end, '' when none was: control taken
-away or telemetry lost), takeover (null, or what the companion saw when someone else
-changed the mode: mode, vehicle_time_s, by, statustext), guided_commands (GUIDED_CHANGE_*
+plus: rmse_settled_m (the samples 20 s or more after control started, and after each
+retake), compute_us_median/p99, wall_s, end_reason, handback, skipped_samples (received
+but dropped: more than max_lag_s behind the newest; they are among the missed),
+late_samples (flown while a newer one was already waiting: the loop was catching up),
+stale_airspeed_samples (samples whose airspeed was unknown: VFR_HUD older than 1 s; laws
+that read it flew on the ground speed), reject_reasons, anchor (the vehicle state the
+trajectory started from), target (system, component), streams (the answer to each
+stream-rate request), identified (--identify: the fitted lags tau_airspeed_s and
+tau_course_s, else null), engaged_from (the mode the vehicle was taken from),
+handback_mode (the mode asked for at the end, '' when none was: control taken away or
+telemetry lost), takeover (null, or what the companion saw when someone else changed the
+mode: mode, vehicle_time_s, by, statustext, not_retaken: with --retake, why control was
+not taken back), retakes (how many times control was taken back after the autopilot's
+own link-loss failsafe, --retake), uncontrolled_s (the vehicle seconds without control
+they cost, summed: from the last sample flown before each silence to the retake's
+anchor), retaken (one entry per retake: the failsafe's mode, lost_s, back_s, seen_s,
+retaken_s, uncontrolled_s, unscored_samples, anchor), guided_commands (GUIDED_CHANGE_*
 sent), dry_run and would_refuse (--dry-run: the check that would have refused, '' when
 none), control_rate_hz (the rate flown: lower than asked on a serial link too slow for
 it), bandwidth (the link budget's line, serial links), timesync (offset_s, rtt_min_s,
@@ -31,8 +37,8 @@ our wall seconds: times `rate` for vehicle seconds), stale_samples (older than
 --max-sample-age by TIMESYNC: not flown on), fence_breach (how the flight left the
 --fence, '' when it did not), latency_us_p99_per_minute (the latency's p99 over each
 minute of samples at 100 Hz), predicted_samples (flown on the state predicted over the
-link's measured delay: companion/prediction.py), reordered_samples (position samples
-or attitudes older than one already taken, from a link that reorders: not flown on).
+link's measured delay: companion/prediction.py), reordered_samples (position samples or
+attitudes older than one already taken, from a link that reorders: not flown on).
 """
 
 from __future__ import annotations
@@ -107,6 +113,9 @@ class FlightReport:
     fence_breach: str = ""
     predicted_samples: int = 0
     reordered_samples: int = 0
+    retakes: int = 0
+    uncontrolled_s: float = 0.0
+    retaken: tuple[dict[str, object], ...] = ()
     latency_us_p99_per_minute: tuple[float, ...] = ()
     """p99 of the latency over each minute of vehicle time (a drift shows here)."""
     identified: dict[str, float] | None = None
@@ -133,7 +142,13 @@ class FlightReport:
             f"{self.latency_us_p99:.0f} us; steps {self.steps} ({self.late_samples} late"
             f"{f', {self.reordered_samples} reordered' if self.reordered_samples else ''}), "
             f"missed {self.missed_steps}, rejected setpoints {self.rejected_setpoints}"
-            f"{self._rate_text()}")
+            f"{self._rate_text()}{self._retake_text()}")
+
+    def _retake_text(self) -> str:
+        if not self.retakes:
+            return ""
+        return (f"\n  control taken back {self.retakes} time(s) after the autopilot's "
+                f"link-loss failsafe, {self.uncontrolled_s:.1f} s without control")
 
     def _rate_text(self) -> str:
         ts = self.timesync or {}
@@ -178,6 +193,9 @@ def build_report(outcome: SessionOutcome, controller: str, trajectory: str,
         stale_samples=outcome.stale_samples, fence_breach=outcome.fence_breach,
         predicted_samples=outcome.predicted_samples,
         reordered_samples=outcome.reordered_samples,
+        retakes=len(outcome.retakes),
+        uncontrolled_s=sum(r.uncontrolled_s for r in outcome.retakes),
+        retaken=tuple(r.as_dict() for r in outcome.retakes),
         latency_us_p99_per_minute=tuple(
             median_p99(outcome.latencies_us[i:i + SAMPLES_PER_MINUTE])[1]
             for i in range(0, len(outcome.latencies_us), SAMPLES_PER_MINUTE)),

@@ -43,6 +43,9 @@ UNKNOWN = "UNKNOWN"
 _MANUAL_CLASS = ("MANUAL", "TRAINING", "ACRO", "QACRO")
 _STABILIZE_CLASS = ("STABILIZE", "FBWA", "FBWB", "AUTOTUNE", "CRUISE", "QSTABILIZE", "QHOVER",
                     "QLOITER", "QLAND", "QAUTOTUNE")
+PILOT_MODES = (*_MANUAL_CLASS, *_STABILIZE_CLASS)
+"""Modes flown on a pilot's sticks: ArduPlane's manual and stabilize classes (QLAND, an
+automatic landing in that class, is counted with them)."""
 
 SPEED_TYPE_AIRSPEED = 0
 HEADING_TYPE_COURSE_OVER_GROUND = 0

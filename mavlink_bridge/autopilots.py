@@ -36,6 +36,8 @@ class AutopilotProfile:
     """The mode in which the firmware flies a companion's setpoints."""
     hold_modes: tuple[str, ...]
     """Modes a companion may take over from by default (never a pilot's mode)."""
+    pilot_modes: tuple[str, ...]
+    """Modes flown on a pilot's sticks: a change to one is never undone (--retake)."""
     setpoint_modes: tuple[str, ...]
     """Setpoint modes it flies; the first is the default."""
     setpoints_before_mode: bool
@@ -53,15 +55,15 @@ class AutopilotProfile:
 
 PX4 = AutopilotProfile(
     name="px4", label="PX4", autopilot=ids.MAV_AUTOPILOT_PX4, control_mode="OFFBOARD",
-    hold_modes=("AUTO_LOITER",), setpoint_modes=("attitude", "path", "velocity"),
-    setpoints_before_mode=True,
+    hold_modes=("AUTO_LOITER",), pilot_modes=px4.PILOT_MODES,
+    setpoint_modes=("attitude", "path", "velocity"), setpoints_before_mode=True,
     decode_custom_mode=px4.decode_custom_mode, normalize_mode=px4.normalize_mode,
     set_mode_params=px4.set_mode_params, mode_names=tuple(px4.MODES),
 )  # fmt: skip
 ARDUPILOT = AutopilotProfile(
     name="ardupilot", label="ArduPlane", autopilot=ids.MAV_AUTOPILOT_ARDUPILOTMEGA,
-    control_mode="GUIDED", hold_modes=("LOITER",), setpoint_modes=("guided", "attitude"),
-    setpoints_before_mode=False,
+    control_mode="GUIDED", hold_modes=("LOITER",), pilot_modes=ardupilot.PILOT_MODES,
+    setpoint_modes=("guided", "attitude"), setpoints_before_mode=False,
     decode_custom_mode=ardupilot.decode_custom_mode, normalize_mode=ardupilot.normalize_mode,
     set_mode_params=ardupilot.set_mode_params, mode_names=tuple(ardupilot.MODES),
 )  # fmt: skip

@@ -39,6 +39,8 @@ ALIASES: dict[str, str] = {
 """Names other tools use (pymavlink/MAVProxy, MAVSDK, QGroundControl)."""
 
 UNKNOWN = "UNKNOWN"
+PILOT_MODES = ("MANUAL", "STABILIZED", "ALTCTL", "POSCTL")
+"""Modes flown on a pilot's sticks (PX4's mode_requirements: they need manual control)."""
 
 _MANUAL_FLAGS = ids.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | ids.MAV_MODE_FLAG_STABILIZE_ENABLED
 _AUTO_FLAGS = (

@@ -50,6 +50,8 @@ def stop_proxy(proc: subprocess.Popen[str], json_path: Path) -> dict:
 class Seen:
     samples: list[tuple[float, float, float]] = field(default_factory=list)
     """(time.monotonic() at receipt, vehicle time s, altitude m) per LOCAL_POSITION_NED."""
+    track: list[tuple[float, float, float]] = field(default_factory=list)
+    """(vehicle time s, north m, east m) per LOCAL_POSITION_NED."""
     modes: list[tuple[float, float, str]] = field(default_factory=list)
     """(monotonic, vehicle time of the newest sample before it, mode) at each change."""
     texts: list[str] = field(default_factory=list)
@@ -92,6 +94,7 @@ class GroundStation:
             if kind == "LOCAL_POSITION_NED":
                 self._t = msg.time_boot_ms / 1000.0
                 seen.samples.append((now, self._t, -msg.z))
+                seen.track.append((self._t, msg.x, msg.y))
             elif hasattr(msg, "time_boot_ms"):
                 self._t = max(self._t, msg.time_boot_ms / 1000.0)
             if kind == "HEARTBEAT" and msg.get_srcComponent() == ids.MAV_COMP_ID_AUTOPILOT1:

@@ -5,7 +5,8 @@ on fw-sim's TCP port with pymavlink's mavutil (system 255, as MAVProxy) and swit
 vehicle to a mode of its own 10 s into the companion's flight. For 15 s of vehicle time
 afterwards the vehicle must stay in that mode; the companion must send nothing but its
 heartbeat after it saw the change (read from its own .tlog, which records both
-directions), exit 5, and say in its report what happened.
+directions), exit 5, and say in its report what happened. With --retake too: a ground
+station's mode command is never undone, even to a mode the companion may take over from.
 """
 
 from __future__ import annotations
@@ -48,37 +49,44 @@ def _vehicle_time(conn, until, wall_s: float = 30.0) -> float:
     raise AssertionError("the vehicle did not get there in time")
 
 
-def _sent_after_change(tlog: Path, mode_name: str) -> tuple[float | None, list[str]]:
-    """When the companion received the first heartbeat in mode_name, and what it sent
-    (other than HEARTBEAT) after that."""
+def _sent_after_change(tlog: Path, mode_name: str, control: str
+                       ) -> tuple[float | None, list[str]]:
+    """When the companion received the first heartbeat in mode_name after one in its
+    control mode, and what it sent (other than HEARTBEAT) after that."""
     from pymavlink import mavutil
 
     log = mavutil.mavlink_connection(str(tlog))
-    seen_at, sent = None, []
+    seen_at, sent, controlled = None, [], False
     while (msg := log.recv_match()) is not None:
         kind = msg.get_type()
-        if kind == "HEARTBEAT" and msg.get_srcComponent() == 1 and seen_at is None and (
-                mavutil.mode_string_v10(msg) == mode_name):
-            seen_at = msg._timestamp
+        if kind == "HEARTBEAT" and msg.get_srcComponent() == 1 and seen_at is None:
+            mode = mavutil.mode_string_v10(msg)
+            controlled = controlled or mode == control
+            if controlled and mode == mode_name:
+                seen_at = msg._timestamp
         elif (seen_at is not None and msg.get_srcComponent() == 191 and kind != "HEARTBEAT"
               and msg._timestamp >= seen_at):
             sent.append(kind)
     return seen_at, sent
 
 
-@pytest.mark.parametrize(("personality", "gcs_mode", "reported"), [
-    (["--autopilot", "px4"], "RTL", "AUTO_RTL"),
-    (["--autopilot", "px4", "--manual-control", "present"], "POSCTL", "POSCTL"),
-    (["--autopilot", "ardupilot"], "RTL", "RTL"),
-    (["--autopilot", "ardupilot", "--manual-control", "present"], "FBWA", "FBWA"),
-], ids=["px4-rtl", "px4-posctl", "ardupilot-rtl", "ardupilot-fbwa"])
+@pytest.mark.parametrize(("personality", "gcs_mode", "reported", "comp_args"), [
+    (["--autopilot", "px4"], "RTL", "AUTO_RTL", ()),
+    (["--autopilot", "px4", "--manual-control", "present"], "POSCTL", "POSCTL", ()),
+    (["--autopilot", "ardupilot"], "RTL", "RTL", ()),
+    (["--autopilot", "ardupilot", "--manual-control", "present"], "FBWA", "FBWA", ()),
+    # the hold mode it engaged from: only the ground station's ACK tells who did it
+    (["--autopilot", "px4"], "LOITER", "AUTO_LOITER", ("--retake", "3")),
+], ids=["px4-rtl", "px4-posctl", "ardupilot-rtl", "ardupilot-fbwa", "px4-loiter-retake"])
 def test_a_ground_station_takes_over_and_the_companion_lets_go(
-        tmp_path, personality: list[str], gcs_mode: str, reported: str) -> None:
+        tmp_path, personality: list[str], gcs_mode: str, reported: str,
+        comp_args: tuple[str, ...]) -> None:
     port = free_port()
     sim = start_fw_sim(port, SPEEDUP, *personality)
     report, tlog = tmp_path / "report.json", tmp_path / "flight.tlog"
     comp = start_companion("--connect", f"udpin:127.0.0.1:{port}", "--duration", "100",
-                           "--report", str(report), "--tlog", str(tlog), "--timeout", "10")
+                           "--report", str(report), "--tlog", str(tlog), "--timeout", "10",
+                           *comp_args)
     try:
         gcs = _gcs(sim.tcp_port)
         control = "OFFBOARD" if "px4" in personality else "GUIDED"
@@ -114,6 +122,10 @@ def test_a_ground_station_takes_over_and_the_companion_lets_go(
     assert rep["takeover"]["mode"] == reported
     assert "system 255" in rep["takeover"]["by"], rep["takeover"]
     assert rep["handback"] == "NOT_SENT" and rep["handback_mode"] == ""
-    seen_at, sent = _sent_after_change(tlog, gcs_mode)
+    seen_at, sent = _sent_after_change(tlog, gcs_mode, control)
     assert seen_at is not None
     assert sent == [], sent  # no setpoint, no command after the change reached it
+    if comp_args:
+        assert rep["retakes"] == 0
+        assert "someone else commands the modes" in rep["takeover"]["not_retaken"], rep
+        assert "not retaking: a mode command from system 255" in err

@@ -3,14 +3,15 @@
 The fault proxy (fwuav_tools.faultlink) sits between them: fw-sim --out udpout:PROXY,
 the proxy forwards to the companion's udpin port and relays its replies. A ground
 station on fw-sim's TCP port watches the vehicle's clock, altitude and mode (a third
-party: it does not go through the proxy). Also: a TCP client of fw-sim that stops
-reading.
+party: it does not go through the proxy). Also: --retake after the blackout, and a TCP
+client of fw-sim that stops reading.
 """
 
 from __future__ import annotations
 
 import itertools
 import json
+import math
 import os
 import re
 import signal
@@ -20,6 +21,7 @@ from pathlib import Path
 
 import pytest
 
+from companion.trajectories import load_trajectory
 from tests.bridge_support import free_port
 from tests.companion_support import start_companion, start_fw_sim, stop_gently, stop_process
 from tests.fault_support import GroundStation, link_totals, sim_summary, start_proxy, stop_proxy
@@ -144,6 +146,88 @@ def test_a_blackout_trips_px4s_offboard_loss_and_the_companion_lets_go(tmp_path)
     assert f["report"]["takeover"]["mode"] == "AUTO_LOITER"
     assert any("Offboard setpoint lost" in t for t in f["gcs"].seen.texts)
     assert f["counts"]["fwd"]["blackout"] > 0 and f["counts"]["back"]["blackout"] > 0
+
+
+RETAKE_WITHIN_S = 20.0
+"""The issue: with --retake the companion tracks again within 20 s (vehicle) of the link
+returning."""
+RETRACK_M = 1.0
+"""...to within this error."""
+
+
+def _retaken_during(blackout_vehicle_s: float, speedup: float):
+    """A `during` as _blackout_after_engaged's that then waits for OFFBOARD again."""
+    def during(gcs: GroundStation, proxy, comp) -> dict:
+        engaged = gcs.wait_mode("OFFBOARD", 30.0)
+        gcs.wait_vehicle_time(engaged[1] + 8.0, 30.0)
+        proxy.send_signal(signal.SIGUSR1)
+        sent_at = time.monotonic()
+        changed = gcs.wait_mode_after("OFFBOARD", sent_at, 10.0 + blackout_vehicle_s / speedup)
+        again = gcs.wait_mode("OFFBOARD", 30.0, after=changed[0])
+        return {"engaged": engaged, "changed": changed, "again": again}
+    return during
+
+
+def _errors_after(gcs: GroundStation, retaken: dict, end_s: float
+                  ) -> list[tuple[float, float]]:
+    """(vehicle time, error m) of every sample the ground station saw from the retake's
+    anchor to end_s, against the circle anchored there as the companion anchors it."""
+    a = retaken["anchor"]
+    path = load_trajectory("circle").anchored(a["north_m"], a["east_m"], a["course_rad"],
+                                              a["time_s"])
+    out = []
+    for t, n, e in list(gcs.seen.track):
+        if a["time_s"] <= t < end_s:
+            ref = path.reference(t)
+            out.append((t, math.hypot(n - ref.north_m, e - ref.east_m)))
+    return out
+
+
+def test_with_retake_the_companion_takes_px4_back_after_the_failsafe(tmp_path) -> None:
+    """--retake: the same 3 s blackout; when the link returns the companion sees
+    AUTO_LOITER after a silence (COM_OF_LOSS_T's failsafe, no ground station), checks
+    the vehicle, takes OFFBOARD again, flies the circle anchored where the vehicle is,
+    and ends by duration with the hand-back."""
+    duration_s = 40.0
+    f = _fly_through_proxy(
+        tmp_path, ("--signal-blackout", f"{3.0 / SPEEDUP:g}"), duration_s,
+        comp_args=("--retake",), during=_retaken_during(3.0, SPEEDUP))
+    gcs, extra, r = f["gcs"], f["extra"], f["report"]
+    assert f["rc"] == 0, f["comp_err"][-3000:]
+    assert r["end_reason"] == "duration" and r["handback"] == "ACCEPTED", r["end_reason"]
+    assert r["retakes"] == 1 and r["takeover"] is None, r
+    retaken = r["retaken"][0]
+    assert retaken["mode"] == "AUTO_LOITER"
+    assert extra["changed"][2] == "AUTO_LOITER"
+    modes = [m for _, _, m in gcs.seen.modes]
+    assert modes == ["AUTO_LOITER", "OFFBOARD", "AUTO_LOITER", "OFFBOARD", "AUTO_LOITER"], (
+        gcs.seen.modes, f["comp_err"][-6000:], f["sim_err"][-3000:])
+    assert sim_summary(f["sim_err"])["offboard_losses"] == 1
+    blackout = f["counts"]["blackouts"][0]
+    back_s = gcs.vehicle_time_at(blackout["start"] + 3.0 / SPEEDUP)
+    # the companion's own view of the silence agrees with the proxy's
+    assert abs(retaken["back_s"] - back_s) <= 0.2, (retaken, back_s)
+    assert 2.8 <= retaken["back_s"] - retaken["lost_s"] <= 3.3, retaken
+    to_offboard_s = extra["again"][1] - back_s
+    end_s = r["anchor"]["time_s"] + duration_s  # then the hand-back
+    errors = _errors_after(gcs, retaken, end_s)
+    after = [(t, e) for t, e in errors if t >= back_s + RETAKE_WITHIN_S]
+    assert after and after[-1][0] >= back_s + RETAKE_WITHIN_S + 5.0, (back_s, errors[-1:])
+    over = [t for t, e in errors if e >= RETRACK_M]
+    under_from_s = (max(over) if over else retaken["retaken_s"]) - back_s
+    print(f"px4 blackout with --retake: link back at {back_s:.2f} s (vehicle), OFFBOARD "
+          f"again {to_offboard_s:.2f} s later (anchor {retaken['retaken_s'] - back_s:.2f} s "
+          f"later, {retaken['uncontrolled_s']:.2f} s without control, "
+          f"{retaken['unscored_samples']} samples flown unconfirmed); error under "
+          f"{RETRACK_M:g} m from {under_from_s:.2f} s after the link returned; at +20 s "
+          f"{after[0][1] * 1000:.1f} mm, max from +20 s to the end "
+          f"{max(e for _, e in after) * 1000:.1f} mm; report RMSE after 20 s "
+          f"{r['rmse_settled_m'] * 1000:.1f} mm, whole {r['rmse_m']:.3f} m")
+    assert 0.0 < to_offboard_s <= RETAKE_WITHIN_S
+    assert max(e for _, e in after) < RETRACK_M
+    assert under_from_s <= RETAKE_WITHIN_S
+    assert r["uncontrolled_s"] == pytest.approx(retaken["uncontrolled_s"])
+    assert "retaking (1 of 1)" in f["comp_err"]
 
 
 ARDU_SYSID = 42
