@@ -113,10 +113,15 @@ class LinkCounters:
     """Frames a serial endpoint dropped because its transmit buffer was full: more was
     sent than baud / 10 bytes/s carries (mavlink_bridge.uart)."""
     undecoded: int = 0
-    spoofed: int = 0
-    """Frames claiming a pinned system from another address (pin_sources())."""
     """Good frames received (and counted in `received`) but not decoded: their type is
     outside Link.decode_only()."""
+    spoofed: int = 0
+    """Frames claiming a pinned system from another address (pin_sources())."""
+    tcp_dropped: int = 0
+    """Frames not sent to a TCP peer whose socket could take no more (it stopped reading,
+    or reads slower than we send); the other peers got them (mavlink_bridge.transport)."""
+    tcp_closed: int = 0
+    """TCP peers closed after taking nothing for transport.STALL_CLOSE_S."""
 
 
 class Subscription:
@@ -304,17 +309,21 @@ class Link:
 
         ConfigError if a field does not fit its MAVLink type (nothing is sent).
         """
-        mav = self._mav
         with self._send_lock:
-            try:
-                frame = None if mav.signing.sign_outgoing else encode_v2(
-                    msg, mav.seq, self.source_system, self.source_component)
-                if frame is None:
-                    frame = msg.pack(mav)
-            except (struct.error, TypeError, ValueError, AttributeError) as exc:
-                raise ConfigError(f"cannot pack {type(msg).__name__}: {exc}") from exc
-            mav.seq = (mav.seq + 1) % 256
-            self._write(frame)
+            self._send_locked(msg)
+
+    def _send_locked(self, msg: Message) -> None:
+        """send() with the send lock held."""
+        mav = self._mav
+        try:
+            frame = None if mav.signing.sign_outgoing else encode_v2(
+                msg, mav.seq, self.source_system, self.source_component)
+            if frame is None:
+                frame = msg.pack(mav)
+        except (struct.error, TypeError, ValueError, AttributeError) as exc:
+            raise ConfigError(f"cannot pack {type(msg).__name__}: {exc}") from exc
+        mav.seq = (mav.seq + 1) % 256
+        self._write(frame)
 
     def forward(self, msg: Message) -> None:
         """Send a received message's frame unchanged (its ids, sequence, signature)."""
@@ -371,7 +380,7 @@ class Link:
         reached = 0
         if not self._stop.is_set():
             for t in self._transports:
-                reached += t.write(data)
+                reached += t.write(data, frames)
         with self._count_lock:
             self._n["sent"] += frames
             self._n["send_failures"] += frames if reached == 0 else 0
@@ -380,9 +389,17 @@ class Link:
         """Change what our HEARTBEAT says from the next beat on (None: stop sending)."""
         self._heartbeat = spec
 
-    def _send_heartbeat(self, spec: HeartbeatSpec) -> None:
-        fields = (spec.mav_type, spec.autopilot, spec.base_mode, spec.custom_mode)
-        self.send(ids.dialect.MAVLink_heartbeat_message(*fields, spec.system_status, 3))
+    def _send_heartbeat(self) -> None:
+        """The periodic HEARTBEAT as set_heartbeat() says at the moment it is sent, read
+        under the send lock: an owner that changes it and sends the new one at once (a
+        mode change) is never followed by a beat of the old spec."""
+        with self._send_lock:
+            spec = self._heartbeat
+            if spec is None:
+                return
+            fields = (spec.mav_type, spec.autopilot, spec.base_mode, spec.custom_mode)
+            self._send_locked(ids.dialect.MAVLink_heartbeat_message(
+                *fields, spec.system_status, 3))
 
     def time_boot_ms(self) -> int:
         """Milliseconds since this link opened (for time_boot_ms fields we send)."""
@@ -571,6 +588,8 @@ class Link:
             tx_dropped=sum(t.tx_dropped for t in self._transports),
             undecoded=n.get("undecoded", 0),
             spoofed=n.get("spoofed", 0),
+            tcp_dropped=sum(t.tcp_dropped for t in self._transports),
+            tcp_closed=sum(t.tcp_closed for t in self._transports),
         )
 
     @property
@@ -665,7 +684,7 @@ class Link:
         self._read_ready(ready, fd_map)
         now = time.monotonic()
         if spec is not None and now >= next_beat:
-            self._send_heartbeat(spec)
+            self._send_heartbeat()
             next_beat = max(next_beat + spec.period_s, now)
         return next_beat
 
