@@ -110,7 +110,7 @@ from mavlink_bridge.bandwidth import (
 from mavlink_bridge.commands import CommandResult, send_command, set_mode
 from mavlink_bridge.errors import ConfigError, FwUavError
 from mavlink_bridge.link import Link, LinkCounters, Target
-from mavlink_bridge.logs import severity_level, severity_name
+from mavlink_bridge.logs import LIBRARY, off_the_loop, severity_level, severity_name
 from mavlink_bridge.messages import Message, message_to_dict
 from mavlink_bridge.setpoints import SetpointRejected
 from mavlink_bridge.telemetry import (
@@ -884,7 +884,7 @@ class CompanionSession:
         t_wall0 = time.perf_counter()
         self._tick.paused = True  # in flight _poll reads the sockets itself
         try:
-            with self.link.foreground():
+            with self.link.foreground(), off_the_loop(log.name, LIBRARY):
                 reason = self._fly_samples(loop, anchor, tally, status, end_s)
         finally:
             self._tick.paused = False

@@ -32,6 +32,7 @@ except ImportError:  # pragma: no cover - fastcrc is a dependency of pymavlink's
     _crc16 = None
 
 _V2, _V1 = 0xFD, 0xFE
+_V2_BYTE, _V1_BYTE = bytes((_V2,)), bytes((_V1,))
 _SIGNED = 0x01
 _MAX_BUFFER = 1 << 16
 _CRC_EXTRA = {msg_id: cls.crc_extra for msg_id, cls in ids.dialect.mavlink_map.items()}
@@ -119,12 +120,11 @@ class Framer:
                     break
                 end = i + 8 + buf[i + 1]
                 msg_id, sig = buf[i + 5], 0
-            else:
-                j = i + 1
-                while j < n and buf[j] != _V2 and buf[j] != _V1:
-                    j += 1
+            else:  # noise: on to the next byte that may start a frame (found in C)
+                v2, v1 = buf.find(_V2_BYTE, i + 1), buf.find(_V1_BYTE, i + 1)
+                j = min(v2, v1) if v2 >= 0 and v1 >= 0 else max(v2, v1)
                 yield "bad", "Bad prefix", None
-                i = j
+                i = n if j < 0 else j
                 continue
             if end > n:
                 break

@@ -13,8 +13,12 @@ maps to (`severity_level`).
 from __future__ import annotations
 
 import argparse
+import collections
+import contextlib
 import logging
 import sys
+import threading
+from collections.abc import Iterator
 
 FORMAT = "%(asctime)s.%(msecs)03d %(levelname)-7s %(name)s: %(message)s"
 DATE_FORMAT = "%Y-%m-%d %H:%M:%S"
@@ -25,15 +29,84 @@ _SEVERITY_LEVELS = (logging.CRITICAL, logging.CRITICAL, logging.CRITICAL, loggin
                     logging.WARNING, logging.INFO, logging.INFO, logging.DEBUG)
 
 
+BACKLOG_LINES = 10_000
+"""Log lines held for the writer thread inside off_the_loop(); beyond, dropped and
+counted."""
+
+
 class _StderrHandler(logging.StreamHandler):  # type: ignore[type-arg]
-    """Writes to whatever sys.stderr is at the time (a test may have replaced it)."""
+    """Writes to whatever sys.stderr is at the time (a test may have replaced it);
+    inside off_the_loop() through a writer thread instead."""
 
     def __init__(self) -> None:
         super().__init__(sys.stderr)
+        self.backlog: collections.deque[str] | None = None
+        self.dropped = 0
 
     def emit(self, record: logging.LogRecord) -> None:
-        self.stream = sys.stderr
-        super().emit(record)
+        backlog = self.backlog
+        if backlog is None:
+            self.stream = sys.stderr
+            super().emit(record)
+            return
+        try:
+            line = self.format(record) + self.terminator
+        except Exception:
+            self.handleError(record)
+            return
+        if len(backlog) >= BACKLOG_LINES:
+            self.dropped += 1
+        else:
+            backlog.append(line)
+
+
+class _Writer(threading.Thread):
+    """Writes the handlers' held lines to stderr until stopped, then the rest."""
+
+    def __init__(self, handlers: list[_StderrHandler]) -> None:
+        super().__init__(name="log-writer", daemon=True)
+        self.handlers, self.stop = handlers, threading.Event()
+
+    def run(self) -> None:
+        while not self.stop.wait(0.05):
+            self.flush()
+
+    def flush(self) -> None:
+        for handler in self.handlers:
+            backlog = handler.backlog
+            if not backlog:
+                continue
+            lines = [backlog.popleft() for _ in range(len(backlog))]
+            with contextlib.suppress(OSError, ValueError):
+                sys.stderr.write("".join(lines))
+                sys.stderr.flush()
+
+
+@contextlib.contextmanager
+def off_the_loop(*names: str) -> Iterator[None]:
+    """Inside, the log lines of these loggers (set up by setup_logging) are written by
+    a thread of their own: a control loop never waits on a stderr nobody reads fast
+    enough (a pipe holds 64 KiB; a flood of STATUSTEXT fills it in seconds). Lines
+    beyond BACKLOG_LINES are dropped and their number logged once it is over; every
+    held line is written when the block ends."""
+    handlers = [h for name in names for h in logging.getLogger(name).handlers
+                if isinstance(h, _StderrHandler) and h.backlog is None]
+    for h in handlers:
+        h.backlog, h.dropped = collections.deque(), 0
+    writer = _Writer(handlers)
+    writer.start()
+    try:
+        yield
+    finally:
+        writer.stop.set()
+        writer.join(2.0)
+        writer.flush()
+        dropped = sum(h.dropped for h in handlers)
+        for h in handlers:
+            h.backlog = None
+        if dropped:
+            logging.getLogger(names[0]).warning(
+                "%d log lines dropped: stderr was not read fast enough", dropped)
 
 
 def add_logging_arguments(parser: argparse.ArgumentParser) -> None:

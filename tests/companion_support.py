@@ -237,8 +237,7 @@ def run_companion(*args: str, timeout_s: float = 60.0) -> subprocess.CompletedPr
 
 
 def start_companion(*args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen(_companion_argv(args), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    return DrainedPopen(_companion_argv(args))
 
 
 def stop_process(proc: subprocess.Popen[str]) -> None:
@@ -246,6 +245,33 @@ def stop_process(proc: subprocess.Popen[str]) -> None:
     if proc.poll() is None:
         proc.kill()
     proc.communicate(timeout=10)
+
+
+class DrainedPopen(subprocess.Popen):
+    """A child whose stdout and stderr are read as it writes them, kept for
+    communicate(): a child that logs more than a pipe holds (64 KiB) while nobody
+    reads would block in its write and stop stepping (fw-sim logs every STATUSTEXT
+    it sends, and a fuzz test makes it send thousands)."""
+
+    def __init__(self, args: list[str]) -> None:
+        super().__init__(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self._kept: dict[str, list[str]] = {"out": [], "err": []}
+        self._readers = [threading.Thread(target=self._keep, args=(pipe, self._kept[k]),
+                                          daemon=True)
+                         for k, pipe in (("out", self.stdout), ("err", self.stderr))]
+        for reader in self._readers:
+            reader.start()
+
+    @staticmethod
+    def _keep(pipe, lines: list[str]) -> None:
+        for line in pipe:
+            lines.append(line)
+
+    def communicate(self, input=None, timeout=None):
+        self.wait(timeout)
+        for reader in self._readers:
+            reader.join(5.0)
+        return "".join(self._kept["out"]), "".join(self._kept["err"])
 
 
 def start_fw_sim(companion_port: int, speedup: float = 20.0, *extra: str,
@@ -257,8 +283,7 @@ def start_fw_sim(companion_port: int, speedup: float = 20.0, *extra: str,
             "--speedup", f"{speedup:g}", *extra]
     pin = "" if cpu is None else f"os.sched_setaffinity(0, {{{cpu}}}); "
     code = f"import os, sys; {pin}from sim_vehicle.cli import main; sys.exit(main({args!r}))"
-    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = DrainedPopen([sys.executable, "-c", code])
     proc.tcp_port = tcp  # type: ignore[attr-defined]
     return proc
 

@@ -18,7 +18,13 @@ import time
 import pytest
 
 from tests.bridge_support import free_port
-from tests.companion_support import start_companion, start_fw_sim, stop_gently, stop_process
+from tests.companion_support import (
+    fly_like_report,
+    start_companion,
+    start_fw_sim,
+    stop_gently,
+    stop_process,
+)
 from tests.fault_support import GroundStation, link_totals, sim_summary
 from tests.fuzz_support import downlink_messages, fuzz_datagrams, uplink_messages
 
@@ -27,6 +33,13 @@ SPEEDUP = 5.0
 DURATION_S = 40.0
 PER_PORT = 50_000
 SEND_WALL_S = 4.0
+FUZZ_SPEEDUP = 2.0
+FUZZ_WALL_S = 16.0
+"""The 100 000 datagrams' flight: 40 s of vehicle time at speed-up 2 (20 s of wall
+time), the fuzz spread over 16 s of it (3 100 datagrams a second at each port). At 4 s
+(12 500 a second) the test process's own senders and fw-sim's parsing overran this
+2-core host and fw-sim missed its real-time steps, a flood the emulator's CPU cannot
+take where a firmware's receive thread in C would."""
 
 
 def _send_udp(port: int, datagrams: list[bytes], wall_s: float) -> int:
@@ -71,13 +84,14 @@ def _paced(send, datagrams: list[bytes], wall_s: float) -> int:
     return n
 
 
-def _flight(tmp, fuzz: bool, seed: int = 1) -> dict:
+def _flight(tmp, fuzz: bool, seed: int = 1, speedup: float = SPEEDUP,
+            send_wall_s: float = SEND_WALL_S) -> dict:
     # made before the flight: 1.4 s of CPU in this process would starve the ground
     # station's reader, and a TCP client that stops reading stalls fw-sim (see docs)
     up, up_kinds = fuzz_datagrams(seed, PER_PORT, uplink_messages)
     down, down_kinds = fuzz_datagrams(seed + 1, PER_PORT, downlink_messages)
     port = free_port()
-    sim = start_fw_sim(port, SPEEDUP)
+    sim = start_fw_sim(port, speedup)
     report = tmp / f"report-{fuzz}.json"
     comp = start_companion("--connect", f"udpin:127.0.0.1:{port}", "--duration",
                            f"{DURATION_S:g}", "--report", str(report))
@@ -89,9 +103,9 @@ def _flight(tmp, fuzz: bool, seed: int = 1) -> dict:
             gcs.wait_vehicle_time(engaged[1] + 2.0)
             threads = [
                 threading.Thread(target=lambda: sent.__setitem__(
-                    "sim_tcp", _send_tcp(sim.tcp_port, up, SEND_WALL_S))),  # type: ignore
+                    "sim_tcp", _send_tcp(sim.tcp_port, up, send_wall_s))),  # type: ignore
                 threading.Thread(target=lambda: sent.__setitem__(
-                    "companion_udp", _send_udp(port, down, SEND_WALL_S)))]
+                    "companion_udp", _send_udp(port, down, send_wall_s)))]
             t0 = time.monotonic()
             for t in threads:
                 t.start()
@@ -99,7 +113,7 @@ def _flight(tmp, fuzz: bool, seed: int = 1) -> dict:
                 t.join(60)
             sent["wall_s"] = time.monotonic() - t0
             sent["kinds_sim"], sent["kinds_companion"] = up_kinds, down_kinds
-        _, err = comp.communicate(timeout=DURATION_S / SPEEDUP + 40)
+        _, err = comp.communicate(timeout=DURATION_S / speedup + 40)
         # fw-sim still answers after it all: a parameter read on the TCP port
         gcs.stop_reading()
         gcs.conn.mav.param_request_read_send(1, 1, b"COM_OF_LOSS_T", -1)
@@ -116,24 +130,25 @@ def _flight(tmp, fuzz: bool, seed: int = 1) -> dict:
 def test_100k_fuzzed_datagrams_change_nothing_in_flight(tmp_path) -> None:
     """50 000 at fw-sim's TCP port (parsed: each refused by its reason) and 50 000 at the
     companion's udpin port from a stranger's address (dropped unparsed once the vehicle
-    is pinned, Link.pin_sources: a flood costs one check a datagram)."""
-    clean = _flight(tmp_path, fuzz=False)
-    fuzzed = _flight(tmp_path, fuzz=True)
-    for f in (clean, fuzzed):
-        assert f["rc"] == 0, f["err"][-2000:]
-        assert f["report"]["end_reason"] == "duration"
-        assert f["param"] is not None and abs(f["param"].param_value - 1.0) < 1e-6
-        assert f["sim_rc"] in (0, 130, -2), f["sim"][-2000:]
+    is pinned, Link.pin_sources: a flood costs one check a datagram). The clean flight
+    to compare with is the same anchor flown in-process (the MAVLink flights match it
+    to a tenth of a millimetre: test_companion_e2e.py)."""
+    fuzzed = _flight(tmp_path, fuzz=True, speedup=FUZZ_SPEEDUP, send_wall_s=FUZZ_WALL_S)
+    f = fuzzed
+    assert f["rc"] == 0, f["err"][-2000:]
+    assert f["report"]["end_reason"] == "duration"
+    assert f["param"] is not None and abs(f["param"].param_value - 1.0) < 1e-6
+    assert f["sim_rc"] in (0, 130, -2), f["sim"][-2000:]
     sent = fuzzed["sent"]
     assert sent["sim_tcp"] == PER_PORT and sent["companion_udp"] == PER_PORT
     totals, sim = link_totals(fuzzed["err"]), sim_summary(fuzzed["sim"])
-    rmse_clean = clean["report"]["rmse_settled_m"]
+    rmse_clean = fly_like_report(fuzzed["report"], attitude=True).rmse_settled_m
     rmse_fuzz = fuzzed["report"]["rmse_settled_m"]
     print(f"fuzz: sent {sent}; companion link {totals}; fw-sim setpoints {sim}; "
           f"RMSE after 20 s clean {rmse_clean:.4f} m, fuzzed {rmse_fuzz:.4f} m")
     assert "Traceback" not in fuzzed["err"] and "Traceback" not in fuzzed["sim"]
     # what reached the link is counted (the rest the kernel's socket buffer drops before
-    # it is read: a flood of 12.5 k datagrams/s)
+    # it is read)
     assert totals["spoofed"] + totals["bad_crc"] + totals["bad_data"] >= 0.2 * PER_PORT
     assert sim["by_code"].get("non_finite", 0) > 0
     assert sim["offboard_losses"] == 0
