@@ -13,11 +13,8 @@ SYSTEM_TIME = start epoch + sim time. `run` paces the steps against time.monoton
 deadline schedule at `speedup` times real time; a step that starts late by more than
 one step period (and more than OVERRUN_MIN_S, below which lateness is the OS timer's
 jitter) is an overrun: it runs at once, without sleeping, to catch up. More than
-MAX_LAG_VEHICLE_S of vehicle time behind, the schedule restarts from now (a resync)
-instead of racing through the backlog: a race runs steps faster than any setpoint can
-come back for them, and a firmware never does that (PX4's offboard timeout would see a
-second of vehicle time pass in a fifth of it); a loaded host makes the vehicle clock
-run slow instead, which TIMESYNC measures.
+MAX_LAG_S behind, the schedule restarts from now (a resync) instead of racing through
+the backlog.
 
 PX4 setpoints (SET_POSITION_TARGET_LOCAL_NED -> setpoints.decode_local_ned,
 SET_ATTITUDE_TARGET -> setpoints.decode_attitude_target) must be addressed to this
@@ -56,9 +53,8 @@ from sim_vehicle.param_protocol import ParamServer
 from sim_vehicle.streams import StreamScheduler
 
 log = logging.getLogger("fw-sim")
-MAX_LAG_VEHICLE_S = 0.1
-"""Vehicle seconds behind schedule after which the pacing restarts from now (a tenth
-of PX4's COM_OF_LOSS_T default of 1 s)."""
+MAX_LAG_S = 1.0
+"""Wall seconds behind schedule after which the pacing restarts from now."""
 OVERRUN_MIN_S = 0.001
 """Lateness (wall s) below which a late step is timer jitter, not an overrun."""
 REQUESTABLE = ("AUTOPILOT_VERSION",)
@@ -435,7 +431,6 @@ class VehicleEndpoint:
         self._speedup = speedup
         period = self.firmware.vehicle.dt / speedup
         late = max(period, OVERRUN_MIN_S)
-        max_lag = max(MAX_LAG_VEHICLE_S / speedup, 2.0 * late)
         start = deadline = time.monotonic()
         end_s = math.inf if duration_s is None else duration_s - 1e-9
         while not stop.is_set() and self.firmware.state.time_s < end_s:
@@ -445,7 +440,7 @@ class VehicleEndpoint:
                 time.sleep(-lag)
             elif lag > late:
                 self.overruns += 1
-                if lag > max_lag:
+                if lag > MAX_LAG_S:
                     self.resyncs += 1
                     deadline = now
             begin = time.monotonic()
