@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import statistics
 import time
+from array import array
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -72,7 +73,8 @@ class TrackingStats:
     sq_settled: float = 0.0
     sq_xtrack: float = 0.0
     max_err_m: float = 0.0
-    compute_us: list[float] = field(default_factory=list)
+    compute_us: array = field(default_factory=lambda: array("d"))
+    """Per step, 8 bytes each (a list of floats would take four times that)."""
 
     def add(self, s: TrackingSample) -> None:
         if self.t0_s is None:

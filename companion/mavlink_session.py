@@ -59,7 +59,7 @@ import re
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 from companion.attitude_loop import AttitudeLoop
@@ -302,7 +302,7 @@ class SessionOutcome:
     """duration | stopped | telemetry lost | diverged | control taken away: ..."""
     handback: str
     """The hand-back command's result: ACCEPTED, DENIED, TIMEOUT, ... or NOT_SENT."""
-    latencies_us: tuple[float, ...]
+    latencies_us: Sequence[float]
     missed_steps: int
     skipped_samples: int
     late_samples: int
@@ -920,7 +920,7 @@ class CompanionSession:
             if self.takeover is not None:
                 reason = self.takeover.line()
         return SessionOutcome(
-            result_of(loop, wall_s, sim_s), reason, handback, tuple(tally.latencies_us),
+            result_of(loop, wall_s, sim_s), reason, handback, tally.latencies_us,
             tally.missed, tally.skipped, tally.late, stale_airspeed,
             self._rejected_vehicle + self._rejected_local,
             tuple(self._reasons), anchor, self.target,

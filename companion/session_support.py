@@ -6,6 +6,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from array import array
 from collections.abc import Callable
 from typing import TextIO
 
@@ -23,7 +24,7 @@ class Tally:
     def __init__(self, anchor_s: float, period_s: float) -> None:
         self.period_s = period_s
         self.last_s = anchor_s - period_s
-        self.latencies_us: list[float] = []
+        self.latencies_us = array("d")  # 8 bytes a sample: an hour at 100 Hz is 2.9 MB
         self.last_latency_us = 0.0
         self.missed = self.skipped = self.late = 0
 
