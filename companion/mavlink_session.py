@@ -114,6 +114,7 @@ from mavlink_bridge.logs import LIBRARY, off_the_loop, severity_level, severity_
 from mavlink_bridge.messages import Message, message_to_dict
 from mavlink_bridge.setpoints import SetpointRejected
 from mavlink_bridge.telemetry import (
+    DECODED_TYPES,
     TelemetryDecoder,
     VehicleStatus,
     origin_from_message,
@@ -170,7 +171,6 @@ UPLINKS = {"attitude": PX4_ATTITUDE_UPLINK, "path": PX4_PATH_UPLINK,
 """What each setpoint writer sends per control tick (for the link budget)."""
 LEAD_FILTER = 0.01
 """Weight of each sample's lead in the filtered one (a time constant of ~100 samples)."""
-_TELEMETRY = frozenset(ids.TELEMETRY_MESSAGES)
 STATUS_MESSAGES = frozenset(("HEARTBEAT", "COMMAND_ACK", "STATUSTEXT"))
 """Taken before the samples of the batch they came in (the mode, who changed it, why)."""
 PROGRESS_EVERY_S = 10.0
@@ -518,7 +518,7 @@ class CompanionSession:
         kind = kind or msg.get_type()
         if kind in self._sync_reads:
             self.sync.on_message(msg)
-        state = self.decoder.update(msg) if kind in _TELEMETRY else None
+        state = self.decoder.update(msg) if kind in DECODED_TYPES else None
         if state is None:
             if kind == "HEARTBEAT":
                 self._heartbeat()

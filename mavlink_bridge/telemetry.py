@@ -40,7 +40,8 @@ EARTH_RADIUS_M = FLAT_EARTH_RADIUS_M
 AIRSPEED_MAX_AGE_S = 1.0
 """VFR_HUD carries no timestamp: its age is measured in position ticks' vehicle time."""
 _UINT16_MAX = 65535
-_TELEMETRY = frozenset(ids.TELEMETRY_MESSAGES)
+DECODED_TYPES = frozenset(ids.TELEMETRY_MESSAGES)
+"""The message types TelemetryDecoder.update() takes (others it returns None for)."""
 RESTART_BACKWARDS_S = 10.0
 """A time_boot_ms this far behind the last one is a reboot, not a reordered frame."""
 
@@ -230,7 +231,7 @@ class TelemetryDecoder:
     def update(self, msg: Message) -> VehicleState | None:
         """Take one message; a new VehicleState when it is a new LOCAL_POSITION_NED."""
         kind = msg.get_type()
-        if kind not in _TELEMETRY:
+        if kind not in DECODED_TYPES:
             return None
         if not self._accepts(msg, kind):
             self.ignored += 1
