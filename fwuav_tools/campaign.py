@@ -40,7 +40,7 @@ from typing import Any
 from fwuav_tools import campaign_report as report
 from fwuav_tools.campaign_flight import flight_key, fly_flight
 from fwuav_tools.campaign_spec import Campaign, CampaignError, load_campaign
-from mavlink_bridge.cli_common import ToolParser, json_output
+from mavlink_bridge.cli_common import Progress, ToolParser, json_output
 from mavlink_bridge.errors import FwUavError
 
 EXAMPLE = """\
@@ -132,37 +132,6 @@ def dask_client(scheduler: str | None, workers: int) -> Iterator[Any]:
         yield client
 
 
-class Progress:
-    """A one-line bar on stderr when it is a terminal; silent otherwise."""
-
-    def __init__(self, total: int, done: int) -> None:
-        self.total, self.done, self.start = total, done, time.monotonic()
-        self.flown = 0
-        self.tty = sys.stderr.isatty()
-        self.draw()
-
-    def step(self) -> None:
-        self.done += 1
-        self.flown += 1
-        self.draw()
-
-    def draw(self) -> None:
-        if not self.tty:
-            return
-        width = 30
-        fill = round(width * self.done / max(self.total, 1))
-        rate = self.flown / max(time.monotonic() - self.start, 1e-9) * 60.0
-        left = (self.total - self.done) / rate * 60.0 if self.flown else float("nan")
-        sys.stderr.write(f"\rfw-campaign: [{'#' * fill}{'.' * (width - fill)}] "
-                         f"{self.done}/{self.total} flights, {rate:.0f}/min, "
-                         f"{left:.0f} s left   ")
-        sys.stderr.flush()
-
-    def close(self) -> None:
-        if self.tty:
-            sys.stderr.write("\n")
-
-
 def run(campaign: Campaign, store: Store, scheduler: str | None, workers: int
         ) -> tuple[list[dict[str, Any]], dict[str, float]]:
     """Every flight of the campaign, from the store or flown; and engine figures."""
@@ -178,7 +147,8 @@ def run(campaign: Campaign, store: Store, scheduler: str | None, workers: int
         with dask_client(scheduler, workers) as client:
             engine["startup_s"] = time.monotonic() - t0
             engine["workers"] = len(client.scheduler_info()["workers"])
-            bar = Progress(len(flights), len(flights) - len(todo))
+            bar = Progress("fw-campaign", len(flights), done=len(flights) - len(todo),
+                           rate=True)
             futures = {client.submit(fly_flight, campaign, *f, pure=False,
                                      key=f"flight-{store.dir.name}-{flight_key(*f)}",
                                      priority=-i): f for i, f in enumerate(todo)}
@@ -188,7 +158,7 @@ def run(campaign: Campaign, store: Store, scheduler: str | None, workers: int
                     store.put(f, row)
                     rows[f] = row
                     engine["flight_s"] += row["wall_s"]
-                    bar.step()
+                    bar.step("flights")
             finally:
                 bar.close()
         engine["flown"] = len(todo)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import sys
+import time
 from collections.abc import Iterator
 from importlib import metadata
 from typing import TextIO
@@ -68,19 +69,32 @@ def json_output(path: str) -> Iterator[TextIO]:
 
 class Progress:
     """A progress line on stderr, refreshed in place, only when stderr is a terminal (a
-    log file or a pipe gets nothing): `prog: label done/total`."""
+    log file or a pipe gets nothing): `prog: label done/total`. `done`: units already
+    done before this run (a resumed job); `rate`: also the units a minute of this run
+    and the seconds left at that pace."""
 
-    def __init__(self, prog: str, total: int, stream: TextIO | None = None) -> None:
-        self.prog, self.total, self.done = prog, total, 0
+    def __init__(self, prog: str, total: int, stream: TextIO | None = None, *,
+                 done: int = 0, rate: bool = False) -> None:
+        self.prog, self.total, self.done = prog, total, done
         self._err = stream if stream is not None else sys.stderr
         self.enabled = self._err.isatty()
+        self._rate, self._run_done, self._start = rate, 0, time.monotonic()
 
     def step(self, label: str) -> None:
         """One more unit done (label: what it was)."""
         self.done += 1
+        self._run_done += 1
         if self.enabled:
-            self._err.write(f"\r{self.prog}: {label} {self.done}/{self.total}   ")
+            self._err.write(f"\r{self.prog}: {label} {self.done}/{self.total}"
+                            f"{self._pace()}   ")
             self._err.flush()
+
+    def _pace(self) -> str:
+        if not self._rate:
+            return ""
+        per_min = self._run_done / max(time.monotonic() - self._start, 1e-9) * 60.0
+        return (f", {per_min:.0f}/min, "
+                f"{(self.total - self.done) / per_min * 60.0:.0f} s left")
 
     def close(self) -> None:
         if self.enabled and self.done:

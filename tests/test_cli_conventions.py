@@ -109,3 +109,12 @@ def test_progress_lines_only_on_a_terminal() -> None:
             progress.step(label)
         progress.close()
         assert ("\rfw-x: c 3/3" in stream.text) is tty and (stream.text == "") is not tty
+    # a resumed job counts what was done before; its pace is of this run's units
+    stream = _Stream(True)
+    progress = Progress("fw-x", 10, stream, done=6, rate=True)  # type: ignore[arg-type]
+    progress.step("flights")
+    line = stream.text.split("\r")[1]
+    assert line.startswith("fw-x: flights 7/10, ") and "/min, " in line, line
+    per_min = float(line.split(", ")[1].split("/")[0])
+    left_s = float(line.split(", ")[2].split(" ")[0])
+    assert per_min > 0 and left_s == pytest.approx(3 / per_min * 60.0, rel=0.01, abs=1)
