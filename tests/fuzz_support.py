@@ -10,7 +10,10 @@ from __future__ import annotations
 import math
 import random
 
-from mavlink_bridge import ids
+from mavlink_bridge import ids, setpoints
+from mavlink_bridge.errors import ConfigError
+from mavlink_bridge.setpoints import SetpointLimits, SetpointRejected
+from sim_vehicle.px4_firmware import PX4_PARAMS
 
 D = ids.dialect
 NAN, INF = math.nan, math.inf
@@ -108,3 +111,29 @@ def fuzz_datagrams(seed: int, n: int, valid: list, spoof_sysid: int | None = Non
         counts[kind] += 1
         out.append(data)
     return out, counts
+
+
+def legal_setpoints(datagrams: list[bytes]) -> int:
+    """How many of the datagrams are setpoints fw-sim's PX4 takes (its default airspeed
+    limits): they parse, their CRC holds and the setpoint validator finds every field
+    finite and in range (a position 1e30 m away is finite, and PX4 checks no more).
+    PX4 obeys them whoever sends them."""
+    parser = D.MAVLink(None)
+    parser.robust_parsing = True
+    defaults = {p.name: p.default for p in PX4_PARAMS}
+    limits = SetpointLimits(airspeed_min_mps=defaults["FW_AIRSPD_MIN"],
+                            airspeed_max_mps=defaults["FW_AIRSPD_MAX"])
+    decode = {"SET_ATTITUDE_TARGET": setpoints.decode_attitude_target,
+              "SET_POSITION_TARGET_LOCAL_NED": setpoints.decode_local_ned}
+    n = 0
+    for data in datagrams:
+        for msg in parser.parse_buffer(data) or []:
+            decoder = decode.get(msg.get_type())
+            if decoder is None:
+                continue
+            try:
+                decoder(msg, limits)
+                n += 1
+            except (SetpointRejected, ConfigError):
+                pass
+    return n

@@ -26,7 +26,12 @@ from tests.companion_support import (
     stop_process,
 )
 from tests.fault_support import GroundStation, link_totals, sim_summary
-from tests.fuzz_support import downlink_messages, fuzz_datagrams, uplink_messages
+from tests.fuzz_support import (
+    downlink_messages,
+    fuzz_datagrams,
+    legal_setpoints,
+    uplink_messages,
+)
 
 pytestmark = pytest.mark.flaky(reruns=2)
 SPEEDUP = 5.0
@@ -124,7 +129,7 @@ def _flight(tmp, fuzz: bool, seed: int = 1, speedup: float = SPEEDUP,
         sim_out, sim_err = stop_gently(sim)
     return {"rc": comp.returncode, "err": err, "sim": sim_out + sim_err, "sent": sent,
             "report": json.loads(report.read_text()), "param": answer,
-            "sim_rc": sim.returncode}
+            "sim_rc": sim.returncode, "legal_setpoints": legal_setpoints(up)}
 
 
 def test_100k_fuzzed_datagrams_change_nothing_in_flight(tmp_path) -> None:
@@ -152,10 +157,14 @@ def test_100k_fuzzed_datagrams_change_nothing_in_flight(tmp_path) -> None:
     assert totals["spoofed"] + totals["bad_crc"] + totals["bad_data"] >= 0.2 * PER_PORT
     assert sim["by_code"].get("non_finite", 0) > 0
     assert sim["offboard_losses"] == 0
-    # the fuzz's valid setpoints at fw-sim's TCP port move the vehicle a little, as any
-    # sender's move a PX4's (signing refuses them: tests/test_signing.py; the figures are
-    # in docs/faults.md); the companion's own flight is kept
-    assert rmse_fuzz <= 0.05, (rmse_clean, rmse_fuzz)
+    # the issue's criterion: within 10 % or 1 cm of the clean flight. The few legal
+    # setpoints among the fuzz (finite, in range: PX4 takes them from any sender, and
+    # signing is what refuses them: tests/test_signing.py) are obeyed for a step each
+    legal = fuzzed["legal_setpoints"]
+    print(f"fuzz: {legal} legal setpoints among the {PER_PORT} at fw-sim")
+    assert legal <= 10
+    assert abs(rmse_fuzz - rmse_clean) <= max(0.10 * rmse_clean, 0.01), (rmse_clean,
+                                                                         rmse_fuzz)
 
 
 # -- spoofing ----------------------------------------------------------------------------
@@ -210,7 +219,7 @@ def test_spoofing_never_crashes_the_companion(spoofed) -> None:
 
 
 def test_nan_telemetry_never_reaches_a_controller() -> None:
-    """The decoder turns a NaN position into a state (defect: telemetry.py)."""
+    """A NaN or Inf position never becomes a state: refused and counted."""
     from mavlink_bridge.telemetry import TelemetryDecoder
     from tests.fuzz_support import D
 
@@ -226,9 +235,5 @@ def test_nan_telemetry_never_reaches_a_controller() -> None:
     states = [feed(D.MAVLink_local_position_ned_message(
         10 + k, rng.choice([math.nan, math.inf]), 0.0, -120.0, 25.0, 0.0, 0.0))
         for k in range(5)]
-    flyable = [s for s in states if s is not None]
-    if flyable:
-        pytest.xfail(f"defect in telemetry.py: {len(flyable)} of 5 NaN/Inf positions "
-                     "became states (TelemetryDecoder._tick must refuse non-finite "
-                     "LOCAL_POSITION_NED / ATTITUDE fields and count them)")
-
+    assert [s for s in states if s is not None] == []
+    assert dec.non_finite == 5
