@@ -17,7 +17,7 @@ setup: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest -q -m "not e2e and not soak" --durations=25
+	$(PY) -m tests.run_split
 
 # The MAVLink end-to-end flights at speed-up 20 (make test flies them at 5): the issue's
 # stress figure, sensitive to how fast this machine happens to be (tests/test_companion_e2e.py).

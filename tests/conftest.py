@@ -17,7 +17,28 @@ def pool():
         p.close_all()
 
 
+CPU_MODULES = frozenset({
+    "test_ardupilot_firmware", "test_bench", "test_bounds", "test_bridge_bandwidth",
+    "test_bridge_ids", "test_bridge_setpoints", "test_campaign", "test_cli_conventions",
+    "test_companion_attitude", "test_companion_dialects", "test_companion_report",
+    "test_companion_retake", "test_companion_streams", "test_controllers",
+    "test_controllers_flight", "test_firmware", "test_gains", "test_geo", "test_missions",
+    "test_packaging", "test_prediction", "test_properties", "test_published",
+    "test_px4_firmware", "test_readme", "test_reproduce", "test_robustness",
+    "test_sim_autopilot", "test_sim_dynamics", "test_sim_mavlink_units", "test_trajectories",
+    "test_tune",
+})
+"""Modules that fly nothing against the wall clock (in-process flights, parsers, CLIs'
+help and files): marked `cpu`. `make test` (tests/run_split.py) runs them in a second
+pytest at the lowest priority beside the rest, whose real-time flights keep the cores
+they need. A module not listed counts as real-time: the safe side."""
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Tests marked `cluster` run last: a Dask cluster leaves threads in this process
-    (its event loop, offload pools) that would take CPU from the real-time flights."""
+    """Mark the `cpu` modules. Tests marked `cluster` run last: a Dask cluster leaves
+    threads in this process (its event loop, offload pools) that would take CPU from the
+    real-time flights."""
+    for item in items:
+        if item.path.stem in CPU_MODULES:
+            item.add_marker(pytest.mark.cpu)
     items.sort(key=lambda item: item.get_closest_marker("cluster") is not None)

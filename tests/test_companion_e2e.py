@@ -13,9 +13,9 @@ reference figures stand beside each:
 The emulator and the companion each run on a core of their own (fw-companion --cpu),
 as the autopilot and the companion computer are separate boards.
 
-`make test` flies the PX4 default for the whole 160 s at speed-up 5 (the demo's) and the
-two ArduPlane flights for 60 s (their whole-run figure is then the in-process one of 60
-s); `make e2e` flies all three for 160 s, at speed-up 5 and 20.
+`make test` flies each of the three for 60 s at speed-up 5 (the demo's; the whole-run
+figure is then the in-process one of 60 s); `make e2e` flies all three for 160 s, at
+speed-up 5 and 20.
 """
 
 from __future__ import annotations
@@ -37,11 +37,10 @@ DURATION_S = 160.0
 # Real-time flights over real sockets: on a shared 2-core machine a run disturbed by
 # other load is flown again (up to twice) before it counts as a failure.
 pytestmark = pytest.mark.flaky(reruns=2)
-SPEEDUPS = [5.0, pytest.param(20.0, marks=pytest.mark.e2e)]
 FLIGHTS = [pytest.param((5.0, 60.0), id="speedup5-60s"),
            pytest.param((5.0, DURATION_S), marks=pytest.mark.e2e, id="speedup5"),
            pytest.param((20.0, DURATION_S), marks=pytest.mark.e2e, id="speedup20")]
-"""(speed-up, vehicle seconds) of the ArduPlane flights."""
+"""(speed-up, vehicle seconds) of the three personality flights."""
 CORES = two_cores()
 _IN_PROCESS: dict[float, object] = {}
 
@@ -56,11 +55,6 @@ def in_process(duration_s: float = DURATION_S):
 
 def start_sim(port: int, speedup: float, *extra: str):
     return start_fw_sim(port, speedup, *extra, cpu=CORES[0] if CORES else None)
-
-
-@pytest.fixture(params=SPEEDUPS, ids=lambda s: f"speedup{s:g}")
-def speedup(request) -> float:
-    return request.param
 
 
 @pytest.fixture(params=FLIGHTS)
@@ -117,17 +111,18 @@ def check_flight(rep: dict, autopilot: str, setpoint: str,
     return text
 
 
-def test_px4_attitude_flight_matches_the_in_process_figure(speedup, tmp_path) -> None:
+def test_px4_attitude_flight_matches_the_in_process_figure(flight, tmp_path) -> None:
     """The default: the PX4 personality, flown with SET_ATTITUDE_TARGET mask 7 only."""
+    speedup, duration_s = flight
     port = free_port()
     sim = start_sim(port, speedup)
     try:
-        rep = fly_companion(port, tmp_path, tlog=True)
+        rep = fly_companion(port, tmp_path, tlog=True, duration_s=duration_s)
     finally:
         stop_gently(sim)
-    text = check_flight(rep, "px4", "attitude")
+    text = check_flight(rep, "px4", "attitude", duration_s)
     assert rep["engaged_from"] == "AUTO_LOITER" and rep["handback_mode"] == "AUTO_LOITER"
-    same_anchor = fly_like_report(rep, attitude=True, duration_s=DURATION_S)
+    same_anchor = fly_like_report(rep, attitude=True, duration_s=duration_s)
     assert within(rep["rmse_m"], same_anchor.rmse_m, 0.05), (text, same_anchor.rmse_m)
     sent = mavlogdump(rep["tlog"], "SET_ATTITUDE_TARGET")
     assert len(sent) >= rep["steps"] and {m["type_mask"] for m in sent} == {7}
