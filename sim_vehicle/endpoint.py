@@ -117,6 +117,10 @@ class RunSummary:
     """Frames not sent to a TCP client that could take no more (it stopped reading)."""
     tcp_closed: int = 0
     """TCP clients closed for taking nothing for transport.STALL_CLOSE_S."""
+    setpoints_for_others: int = 0
+    """Setpoints addressed to another system or component (a gimbal's, another
+    vehicle's on a shared channel): passed over without a word, as PX4's receiver and
+    ArduPilot's routing do."""
 
     def line(self) -> str:
         ratio = self.sim_s / self.wall_s if self.wall_s > 0 else math.inf
@@ -134,6 +138,8 @@ class RunSummary:
                else f"; refused for their signature {self.bad_signature}")
             + (f"; tcp dropped {self.tcp_dropped}, stalled clients closed {self.tcp_closed}"
                if self.tcp_dropped or self.tcp_closed else "")
+            + (f"; setpoints for other systems {self.setpoints_for_others}"
+               if self.setpoints_for_others else "")
         )
 
 
@@ -327,10 +333,11 @@ class VehicleEndpoint:
         return None
 
     # --- inputs ----------------------------------------------------------------------
-    def _addressed(self, msg: Message, *, broadcast_ok: bool = True) -> bool:
-        system, component = msg.target_system, msg.target_component
-        system_ok = system == self.system_id or (broadcast_ok and system == 0)
-        return system_ok and component in (0, self.component_id)
+    def _addressed(self, msg: Message) -> bool:
+        """For this vehicle: its system (or 0, everyone) and its component (or 0), the
+        rule of PX4's receiver and ArduPilot's routing."""
+        return (msg.target_system in (0, self.system_id)
+                and msg.target_component in (0, self.component_id))
 
     def limits(self) -> SetpointLimits:
         lo, hi = self.firmware.airspeed_limits()
@@ -339,10 +346,8 @@ class VehicleEndpoint:
     def _on_setpoint(self, msg: Message) -> None:
         """A PX4 setpoint: decoded, checked, handed to the firmware or rejected."""
         fw = self.firmware
-        if not self._addressed(msg, broadcast_ok=False):
-            fw.on_setpoint_rejected(
-                f"target {msg.target_system}/{msg.target_component} is not "
-                f"{self.system_id}/{self.component_id}", "target")
+        if not self._addressed(msg):
+            fw.counters.setpoints_for_others += 1  # PX4 and ArduPilot pass them over
             return
         try:
             if msg.get_type() == "SET_ATTITUDE_TARGET":
@@ -382,8 +387,8 @@ class VehicleEndpoint:
         """Send one STATUSTEXT now (for the personality's message handlers)."""
         self._statustext(severity, text)
 
-    def addressed(self, msg: Message, *, broadcast_ok: bool = True) -> bool:
-        return self._addressed(msg, broadcast_ok=broadcast_ok)
+    def addressed(self, msg: Message) -> bool:
+        return self._addressed(msg)
 
     def _on_set_mode(self, msg: Message) -> None:
         """SET_MODE (11): PX4 turns it into DO_SET_MODE with the custom mode unpacked."""
@@ -465,4 +470,5 @@ class VehicleEndpoint:
             serial_tx_dropped=(link.tx_dropped if any(self.link.capacities_Bps())
                                else None),
             tcp_dropped=link.tcp_dropped, tcp_closed=link.tcp_closed,
+            setpoints_for_others=c.setpoints_for_others,
         )  # fmt: skip

@@ -78,6 +78,7 @@ class FirmwareCounters:
     setpoints_accepted: int = 0
     setpoints_rejected: int = 0
     offboard_losses: int = 0
+    setpoints_for_others: int = 0
     last_reject_reason: str = ""
     rejected_by_code: dict[str, int] = field(default_factory=dict)
 

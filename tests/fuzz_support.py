@@ -116,8 +116,8 @@ def fuzz_datagrams(seed: int, n: int, valid: list, spoof_sysid: int | None = Non
 def legal_setpoints(datagrams: list[bytes]) -> int:
     """How many of the datagrams are setpoints fw-sim's PX4 takes (its default airspeed
     limits): they parse, their CRC holds and the setpoint validator finds every field
-    finite and in range (a position 1e30 m away is finite, and PX4 checks no more).
-    PX4 obeys them whoever sends them."""
+    finite and in range (a position 1e30 m away is finite, and PX4 checks no more), and
+    they are addressed to the vehicle or to everyone. PX4 obeys them whoever sends them."""
     parser = D.MAVLink(None)
     parser.robust_parsing = True
     defaults = {p.name: p.default for p in PX4_PARAMS}
@@ -129,8 +129,9 @@ def legal_setpoints(datagrams: list[bytes]) -> int:
     for data in datagrams:
         for msg in parser.parse_buffer(data) or []:
             decoder = decode.get(msg.get_type())
-            if decoder is None:
-                continue
+            if decoder is None or not (msg.target_system in (0, 1)
+                                       and msg.target_component in (0, 1)):
+                continue  # not for the vehicle (system 1, component 1): passed over
             try:
                 decoder(msg, limits)
                 n += 1

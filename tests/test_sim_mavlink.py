@@ -277,7 +277,8 @@ def test_modes_commands_params_and_time(procs):
 
 
 def _bad_setpoints(good: GuidanceCommand) -> list[tuple[str, object]]:
-    """One of each kind the vehicle must refuse, each steering elsewhere (course -2)."""
+    """One of each kind the vehicle must not fly, each steering elsewhere (course -2):
+    five it refuses and one for another system, which it passes over."""
     wrong = GuidanceCommand(good.airspeed_mps, -2.0, good.altitude_m + 30.0)
     nan, fast, mask, frame, other = (setpoints.encode_guidance(wrong, VEHICLE)
                                      for _ in range(5))
@@ -347,8 +348,10 @@ def test_offboard_entry_bad_setpoints_and_setpoint_loss(procs):
     assert comp.mode() == "AUTO_LOITER"
     assert sim.stop() == 0, sim.stderr
     n_bad = sum(v for k, v in sent.items() if k != "good")
-    assert n_bad == 12
-    assert summary_number(sim.stdout, r"rejected (\d+)") == n_bad
+    assert n_bad == 12 and sent["target"] == 2
+    # one for another system is passed over without a word, as PX4 does: not rejected
+    assert summary_number(sim.stdout, r"rejected (\d+)") == n_bad - sent["target"]
+    assert summary_number(sim.stdout, r"setpoints for other systems (\d+)") == sent["target"]
     assert summary_number(sim.stdout, r"accepted (\d+)") == sent["good"]
     assert summary_number(sim.stdout, r"non_finite (\d+)") == 4
     assert summary_number(sim.stdout, r"offboard losses (\d+)") == 1
