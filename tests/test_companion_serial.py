@@ -108,7 +108,7 @@ def test_the_sample_age_grows_by_the_link_delay(tmp_path) -> None:
         extra = ["--link-delay", f"{delay:g}"] if delay else []
         sim = start_fw_sim(port, 1.0, *extra)
         try:
-            rep, _ = _fly(f"udpin:127.0.0.1:{port}", tmp_path, duration_s=8.0)
+            rep, _ = _fly(f"udpin:127.0.0.1:{port}", tmp_path, duration_s=5.0)
         finally:
             stop_gently(sim)
         ages[delay] = rep["timesync"]

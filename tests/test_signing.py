@@ -67,14 +67,18 @@ def _set_mode(conn, custom: int) -> bytes:
     return data
 
 
-def _mode(conn, wall_s: float = 3.0) -> str:
+def _mode(conn, expect: str | None = None, wall_s: float = 1.5) -> str:
+    """The vehicle's mode by its heartbeats (1 a second at speed-up 1): the first one in
+    `expect` (within 3 s), or the last seen in wall_s when it is expected to stay."""
     from pymavlink import mavutil
 
-    end, mode = time.monotonic() + wall_s, ""
+    end, mode = time.monotonic() + (3.0 if expect else wall_s), ""
     while time.monotonic() < end:
         hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
         if hb is not None and hb.get_srcSystem() == 1:
             mode = mavutil.mode_string_v10(hb)
+            if mode == expect:
+                break
     return mode
 
 
@@ -88,7 +92,6 @@ def test_signed_vehicle_refuses_unsigned_wrong_and_replayed_commands(tmp_path) -
     rtl = px4.encode_custom_mode("AUTO_RTL")
     loiter = px4.encode_custom_mode("AUTO_LOITER")
     try:
-        time.sleep(1.0)
         unsigned, wrong = _gcs(sim.tcp_port, None), _gcs(sim.tcp_port, b"\x01" * 32)
         for conn in (unsigned, wrong):
             for _ in range(5):
@@ -96,9 +99,9 @@ def test_signed_vehicle_refuses_unsigned_wrong_and_replayed_commands(tmp_path) -
         good = _gcs(sim.tcp_port, key)
         assert _mode(good) == "LOITER"  # neither the unsigned nor the wrong key moved it
         replay = _set_mode(good, rtl)
-        assert _mode(good) == "RTL"
+        assert _mode(good, "RTL") == "RTL"
         _set_mode(good, loiter)
-        assert _mode(good) == "LOITER"
+        assert _mode(good, "LOITER") == "LOITER"
         good.write(replay)  # the same signed frame again: its timestamp is not newer
         assert _mode(good) == "LOITER"
         for conn in (unsigned, wrong, good):
