@@ -12,10 +12,10 @@ control loop's interpreter.
 
 from __future__ import annotations
 
-from companion.flight_loop import TrackingSample as LoopSample
+from companion.flight_loop import TrackingSample
 from mavlink_bridge import ids
 from mavlink_bridge.messages import Message
-from mavlink_bridge.relay import TrackingSample
+from mavlink_bridge.relay import TrackingPayload
 from mavlink_bridge.relay_process import RelayProcess
 from mavlink_bridge.telemetry import VehicleStatus
 from mavlink_bridge.vocabulary import Command, VehicleState
@@ -54,14 +54,14 @@ class ZenohTelemetry:
                 publish(frame)
         self.relay.hand_over()  # before the flight no sample hands them over
 
-    def on_sample(self, state: VehicleState, command: Command, sample: LoopSample | None,
+    def on_sample(self, state: VehicleState, command: Command, sample: TrackingSample | None,
                   latency_us: float) -> None:
         seq = self._seq
         self._seq += 1
         self.relay.publish_state(state, seq)
         if sample is not None:
             xt = sample.xtrack_m
-            self.relay.publish_tracking(TrackingSample(
+            self.relay.publish_tracking(TrackingPayload(
                 sample.time_s, sample.ref_north_m, sample.ref_east_m, sample.ref_altitude_m,
                 sample.error_m, xt, self.controller, sample.compute_us, latency_us, seq))
         self.relay.hand_over()

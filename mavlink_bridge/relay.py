@@ -51,8 +51,10 @@ STATE_PAYLOAD_FIELDS = (
 
 
 @dataclass(frozen=True, slots=True)
-class TrackingSample:
-    """How well the vehicle follows its trajectory at one control step.
+class TrackingPayload:
+    """How well the vehicle follows its trajectory at one control step, as published on
+    fwuav/<sysid>/tracking (built from the flight loop's companion.flight_loop
+    TrackingSample, with the controller's name, the latency and a sequence number).
 
     Reference position is NED north/east (m) and altitude positive up (m); error_m is
     the horizontal distance to the reference, xtrack_m the signed cross-track offset
@@ -72,7 +74,7 @@ class TrackingSample:
     seq: int
 
 
-TRACKING_PAYLOAD_FIELDS = tuple(f.name for f in fields(TrackingSample))
+TRACKING_PAYLOAD_FIELDS = tuple(f.name for f in fields(TrackingPayload))
 
 
 def _finite_or_none(value: Any) -> Any:
@@ -117,8 +119,8 @@ def state_payload(
     return out
 
 
-def tracking_payload(sample: TrackingSample) -> dict[str, Any]:
-    """The JSON dict on fwuav/<sysid>/tracking: every TrackingSample field."""
+def tracking_payload(sample: TrackingPayload) -> dict[str, Any]:
+    """The JSON dict on fwuav/<sysid>/tracking: every TrackingPayload field."""
     return {name: _finite_or_none(value) for name, value in asdict(sample).items()}
 
 
@@ -246,7 +248,7 @@ class Relay:
         mode, armed = self._status["mode"], self._status["armed"]
         self._enqueue(self._state_key, lambda: state_payload(state, seq, mode, armed))
 
-    def publish_tracking(self, sample: TrackingSample) -> None:
+    def publish_tracking(self, sample: TrackingPayload) -> None:
         """Queue one tracking sample for fwuav/<sysid>/tracking."""
         if not self._matching.get(self._tracking_key, True):
             self.unmatched += 1

@@ -39,7 +39,7 @@ from typing import Any
 from mavlink_bridge import ids, keys
 from mavlink_bridge.errors import FwUavError, LinkError
 from mavlink_bridge.messages import Message
-from mavlink_bridge.relay import TrackingSample, mavlink_header_key
+from mavlink_bridge.relay import TrackingPayload, mavlink_header_key
 from mavlink_bridge.vocabulary import VehicleState
 from mavlink_bridge.zenoh_config import ZenohSettings
 
@@ -57,7 +57,7 @@ messages arrive with no control step to hand them over)."""
 _FRAME, _STATE, _TRACKING, _STATUS, _COUNTS, _DICT = range(6)
 _HEADER = struct.Struct("<I")
 _STATE_TUPLE = operator.attrgetter(*(f.name for f in fields(VehicleState)))
-_TRACKING_TUPLE = operator.attrgetter(*(f.name for f in fields(TrackingSample)))
+_TRACKING_TUPLE = operator.attrgetter(*(f.name for f in fields(TrackingPayload)))
 
 
 class RelayProcess:
@@ -174,7 +174,7 @@ class RelayProcess:
             return
         self._add((_STATE, (seq, _STATE_TUPLE(state))))
 
-    def publish_tracking(self, sample: TrackingSample) -> None:
+    def publish_tracking(self, sample: TrackingPayload) -> None:
         if self._tracking_key in self._skip:
             self.skipped += 1
             return
@@ -317,7 +317,7 @@ def _dispatch(relay: Any, parser: Any, kind: int, item: Any) -> None:
     elif kind == _STATE:
         relay.publish_state(VehicleState(*item[1]), item[0])
     elif kind == _TRACKING:
-        relay.publish_tracking(TrackingSample(*item))
+        relay.publish_tracking(TrackingPayload(*item))
     elif kind == _STATUS:
         relay.set_status(**item)
     elif kind == _COUNTS:

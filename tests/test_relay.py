@@ -14,7 +14,7 @@ import zenoh
 
 from mavlink_bridge import keys
 from mavlink_bridge.errors import ConfigError, LinkError
-from mavlink_bridge.relay import Relay, TrackingSample
+from mavlink_bridge.relay import Relay, TrackingPayload
 from mavlink_bridge.vocabulary import VehicleState
 from mavlink_bridge.zenoh_config import (
     ZenohSettings,
@@ -177,7 +177,7 @@ def test_keys_payloads_status_and_liveliness(relay_and_peer):
     state = VehicleState(12.5, 100.0, -20.0, -120.0, 3.0, 4.0, 0.5, 0.1, 0.05, 1.0,
                          airspeed_mps=NAN)
     relay.publish_state(state, 41)
-    relay.publish_tracking(TrackingSample(12.5, 101.0, -20.0, 120.0, 1.0, -0.4, "mfpc_l1",
+    relay.publish_tracking(TrackingPayload(12.5, 101.0, -20.0, 120.0, 1.0, -0.4, "mfpc_l1",
                                           85.0, 950.0, 9))
     beat = heartbeat(7, 3)
     relay.publish_mavlink(beat)

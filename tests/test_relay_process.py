@@ -12,7 +12,7 @@ import pytest
 
 from mavlink_bridge import ids
 from mavlink_bridge.errors import ConfigError, LinkError
-from mavlink_bridge.relay import TrackingSample
+from mavlink_bridge.relay import TrackingPayload
 from mavlink_bridge.relay_process import RelayProcess
 from mavlink_bridge.vocabulary import VehicleState
 from mavlink_bridge.zenoh_config import ZenohSettings, open_session
@@ -41,8 +41,8 @@ def _state(i: int) -> VehicleState:
                         airspeed_mps=28.3)
 
 
-def _tracking(i: int) -> TrackingSample:
-    return TrackingSample(0.01 * i, 1.0, 2.0, 120.0, 0.25, NAN, "mfpc_l1", 50.0, 300.0, i)
+def _tracking(i: int) -> TrackingPayload:
+    return TrackingPayload(0.01 * i, 1.0, 2.0, 120.0, 0.25, NAN, "mfpc_l1", 50.0, 300.0, i)
 
 
 class _Listener:

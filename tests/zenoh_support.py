@@ -162,7 +162,7 @@ class SteadyPublisher:
         self._thread.join(2.0)
 
     def _run(self) -> None:
-        from mavlink_bridge.relay import TrackingSample
+        from mavlink_bridge.relay import TrackingPayload
         from mavlink_bridge.vocabulary import VehicleState
 
         next_t = time.monotonic()
@@ -176,7 +176,7 @@ class SteadyPublisher:
             state = VehicleState(t_s, n, e, -120.0, vn, ve, 0.0, 0.3, 0.05, 0.0,
                                  airspeed_mps=28.3)
             self.relay.publish_state(state, i)
-            self.relay.publish_tracking(TrackingSample(
+            self.relay.publish_tracking(TrackingPayload(
                 t_s, n, e, 120.0, 0.1 + 0.01 * (i % 3), 0.05, "mfpc_l1", 150.0, 900.0, i))
             if i % round(1.0 / self.period_s) == 0:
                 self.relay.publish_mavlink(heartbeat(sysid, i))
