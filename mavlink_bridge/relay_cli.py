@@ -11,7 +11,6 @@ sends its own HEARTBEAT as an onboard component, as a ground station would).
 from __future__ import annotations
 
 import argparse
-import logging
 import signal
 import sys
 import threading
@@ -22,14 +21,17 @@ from mavlink_bridge import ids, keys
 from mavlink_bridge.cli_common import ToolParser
 from mavlink_bridge.errors import FwUavError
 from mavlink_bridge.link import Link
+from mavlink_bridge.logs import add_logging_arguments, setup_logging
 from mavlink_bridge.relay import Relay
 from mavlink_bridge.signing_key import add_signing_argument, load_signing_key
 from mavlink_bridge.telemetry import TelemetryDecoder
 from mavlink_bridge.zenoh_config import add_zenoh_arguments, settings_from_args
 
+PROG = "fw-relay"
+
 
 def build_parser() -> argparse.ArgumentParser:
-    p = ToolParser(prog="fw-relay", description=__doc__.splitlines()[0])
+    p = ToolParser(prog=PROG, description=__doc__.splitlines()[0])
     p.add_argument("--connect", default="udpin:0.0.0.0:14550", metavar="URL",
                    help="MAVLink connection string (default udpin:0.0.0.0:14550, the GCS port)")
     p.add_argument("--vehicle", type=int, default=None, metavar="N",
@@ -44,6 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="give up if no autopilot heartbeat arrives within S seconds")
     add_signing_argument(p)
     add_zenoh_arguments(p)
+    add_logging_arguments(p)
     return p
 
 
@@ -96,6 +99,7 @@ def link_health(link: Link, sysid: int) -> dict[str, object]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    log = setup_logging(PROG, args)
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
@@ -105,11 +109,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not 1 <= args.sysid <= 255 or (args.vehicle is not None
                                           and not 1 <= args.vehicle <= 255):
             raise FwUavError("--sysid and --vehicle are MAVLink system ids (1..255)")
-        signing = load_signing_key(args.signing_key, logging.getLogger("fw-relay"))
+        signing = load_signing_key(args.signing_key, log)
         link = Link.open(args.connect, source_system=args.sysid, signing=signing,
                          source_component=ids.MAV_COMP_ID_ONBOARD_COMPUTER)
     except FwUavError as exc:
-        print(f"fw-relay: error: {exc}", file=sys.stderr)
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
     with link:
         relay = None
@@ -118,22 +122,24 @@ def main(argv: Sequence[str] | None = None) -> int:
             # subscriptions settle) before the vehicle's first sample arrives
             if args.vehicle is not None:
                 relay = Relay(settings, args.vehicle, keys.ROLE_RELAY)
+                log.info("zenoh joined (%s) for vehicle %d; waiting for it on %s",
+                         settings.describe(), args.vehicle, args.connect)
             sysid = _wait_for_vehicle(link, args.vehicle, args.timeout)
             if relay is None:
                 relay = Relay(settings, sysid, keys.ROLE_RELAY)
         except TimeoutError as exc:
             if relay is not None:
                 relay.close()
-            print(f"fw-relay: {exc}", file=sys.stderr)
+            log.error("%s", exc)
             return 3
         except FwUavError as exc:
-            print(f"fw-relay: error: {exc}", file=sys.stderr)
+            print(f"{PROG}: error: {exc}", file=sys.stderr)
             return 2
-        print(f"fw-relay: vehicle {sysid} on {args.connect} -> zenoh "
-              f"{settings.describe()}", flush=True)
+        log.info("vehicle %d on %s -> zenoh %s", sysid, args.connect, settings.describe())
         with relay:
             n = run(link, relay, sysid, stop, args.wall_time)
-        print(f"fw-relay: {n} messages republished, relay {relay.counters()}", flush=True)
+        log.info("%d messages republished, relay %s, link %s", n, relay.counters(),
+                 link_health(link, sysid))
     return 0
 
 

@@ -44,7 +44,7 @@ def test_relay_republishes_messages_state_and_status() -> None:
         sender.start()
         session = None
         try:
-            relay.wait_for(lambda line: "vehicle 1" in line, 15.0)
+            relay.wait_for(lambda line: "vehicle 1 on" in line, 15.0, "err")
             session = open_session(ZenohSettings(mode="peer", listen=(), connect=(zenoh_ep,)))
             states, hb, att = [], [], []
             subs = [session.declare_subscriber("fwuav/1/state", lambda s: states.append(
@@ -71,7 +71,7 @@ def test_relay_republishes_messages_state_and_status() -> None:
                 session.close()
         relay.popen.terminate()
         assert relay.finish(5.0) == 0
-        assert any("messages republished" in line for line in relay.lines())
+        assert any("messages republished" in line for line in relay.lines("err"))
 
 
 def test_relay_without_vehicle_exits_3_and_bad_endpoint_exits_2() -> None:

@@ -88,7 +88,8 @@ def _fly_sim_through_relay(relay_zenoh: list[str], monitor_zenoh: list[str]) -> 
                 f"127.0.0.1:{free_port()}", "--speedup", f"{SPEEDUP:g}", "--duration",
                 f"{VEHICLE_S:g}"]
     with running(*relay_argv) as relay:
-        time.sleep(1.0)  # listening, so the monitor's first connect succeeds (no retry)
+        # joined, so the monitor's first connect succeeds (no retry)
+        relay.wait_for(lambda line: "zenoh joined" in line, 15.0, "err")
         with running(*monitor_argv) as mon:
             time.sleep(2.0)  # the monitor's subscriptions reached the relay
             with running(*sim_argv) as sim:
