@@ -1,12 +1,12 @@
 """MAVLink 2 signing keys from a file, as MAVProxy and QGroundControl make them.
 
-The file holds a passphrase (one line; surrounding whitespace is not part of it); the
-32-byte secret is its SHA-256, as MAVProxy's `signing setup PASSPHRASE` and
-QGroundControl's signing key derive it, so a ground station joins with the same
-passphrase. With a key, a link signs everything it sends and refuses (counted in
-`bad_signature`) every frame that is unsigned, signed with another key, or replayed
-with a timestamp not newer than the last one of its stream (pymavlink's signing checks
-the link id and timestamp as the MAVLink signing spec says).
+The file holds a passphrase: one line, surrounding whitespace not part of it, and one
+word, since MAVProxy's `signing key WORD` takes one. The 32-byte secret is its SHA-256,
+as MAVProxy's `signing setup PASSPHRASE` and QGroundControl's signing key derive it, so
+a ground station joins with the same passphrase. With a key, a link signs everything it
+sends and refuses (counted in `bad_signature`) every frame that is unsigned, signed with
+another key, or replayed with a timestamp not newer than the last one of its stream
+(pymavlink's signing checks the link id and timestamp as the MAVLink signing spec says).
 
 The passphrase and the key are never logged or written to a report.
 """
@@ -55,6 +55,10 @@ def load_signing_key(path: str | None, logger: logging.Logger,
                           ) from None
     if not passphrase:
         raise ConfigError(f"--signing-key {path!r}: the file is empty")
+    if any(c.isspace() for c in passphrase):
+        logger.warning("--signing-key %s: the passphrase has spaces; MAVProxy's `signing "
+                       "key` takes only its first word, so a ground station there cannot "
+                       "join with it", path)
     if info.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
         logger.warning("--signing-key %s: readable by group or others (mode %03o); "
                        "chmod 600 it: the passphrase is the key", path,

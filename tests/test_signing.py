@@ -24,7 +24,7 @@ from tests.bridge_support import free_port
 from tests.companion_support import plain_lines, start_fw_sim, stop_gently
 
 pytestmark = pytest.mark.flaky(reruns=2)
-PASSPHRASE = "flapping wings at dawn 4711"
+PASSPHRASE = "flapping-wings-at-dawn-4711"
 
 
 def _key(tmp_path, name: str = "key", text: str = PASSPHRASE, mode: int = 0o600):
@@ -34,11 +34,18 @@ def _key(tmp_path, name: str = "key", text: str = PASSPHRASE, mode: int = 0o600)
     return path
 
 
-def test_the_key_is_the_passphrases_sha256_as_mavproxy_makes_it(tmp_path) -> None:
+def test_the_key_is_the_passphrases_sha256_as_mavproxy_makes_it(tmp_path, caplog) -> None:
     import logging
 
-    spec = load_signing_key(str(_key(tmp_path)), logging.getLogger("test"))
-    assert spec == SigningSpec(hashlib.sha256(PASSPHRASE.encode()).digest())
+    with caplog.at_level(logging.WARNING, logger="test"):
+        spec = load_signing_key(str(_key(tmp_path)), logging.getLogger("test"))
+        assert spec == SigningSpec(hashlib.sha256(PASSPHRASE.encode()).digest())
+        assert caplog.text == ""  # one word, mode 600: nothing to warn of
+        spaced = _key(tmp_path, "spaced", "two words")
+        assert load_signing_key(str(spaced), logging.getLogger("test")) == \
+            SigningSpec(hashlib.sha256(b"two words").digest())
+    assert "takes only its first word" in caplog.text, caplog.text
+    assert "two words" not in caplog.text and "readable" not in caplog.text
     for bad, needle in (("missing", "no such file"), ("empty", "empty")):
         path = tmp_path / bad
         if bad == "empty":
