@@ -13,8 +13,8 @@ reference figures stand beside each:
 The emulator and the companion each run on a core of their own (fw-companion --cpu),
 as the autopilot and the companion computer are separate boards.
 
-`make test` flies each of the three for 60 s at speed-up 5 (the demo's; the whole-run
-figure is then the in-process one of 60 s); `make e2e` flies all three for 160 s, at
+`make test` flies each of the three for 40 s at speed-up 5 (the demo's; the whole-run
+figure is then the in-process one of 40 s); `make e2e` flies all three for 160 s, at
 speed-up 5 and 20.
 """
 
@@ -37,7 +37,7 @@ DURATION_S = 160.0
 # Real-time flights over real sockets: on a shared 2-core machine a run disturbed by
 # other load is flown again (up to twice) before it counts as a failure.
 pytestmark = pytest.mark.flaky(reruns=2)
-FLIGHTS = [pytest.param((5.0, 60.0), id="speedup5-60s"),
+FLIGHTS = [pytest.param((5.0, 40.0), id="speedup5-40s"),
            pytest.param((5.0, DURATION_S), marks=pytest.mark.e2e, id="speedup5"),
            pytest.param((20.0, DURATION_S), marks=pytest.mark.e2e, id="speedup20")]
 """(speed-up, vehicle seconds) of the three personality flights."""

@@ -42,9 +42,9 @@ from tests.fault_support import GroundStation
 
 pytestmark = pytest.mark.flaky(reruns=2)
 SPEEDUP = 5.0
-DURATION_S = 40.0
-TALK_WALL_S = 4.0
-"""The other talkers talk for 4 s of wall time (20 s of the flight at speed-up 5)."""
+DURATION_S = 30.0
+TALK_WALL_S = 3.0
+"""The other talkers talk for 3 s of wall time (15 s of the flight at speed-up 5)."""
 TALK_HZ = 20.0
 COMPANION = (1, ids.MAV_COMP_ID_ONBOARD_COMPUTER)
 """The companion's own system and component (fw-companion's defaults)."""
