@@ -318,7 +318,14 @@ def test_kill_9_of_the_companion_fails_safe_and_a_new_one_takes_over(tmp_path) -
 
 
 # -- a TCP client that stops reading -----------------------------------------------------
-def _fly_beside_tcp_clients(tmp: Path, stall: bool, duration_s: float = 60.0) -> dict:
+TCP_FLIGHT_S = 40.0
+"""The flights beside a TCP client: the stalled one is closed 3 s of wall time (15 s of
+vehicle time) after it connects."""
+PACE_S = TCP_FLIGHT_S - 5.0
+"""The vehicle seconds after the engage over which the ground station's pace is read."""
+
+
+def _fly_beside_tcp_clients(tmp: Path, stall: bool, duration_s: float = TCP_FLIGHT_S) -> dict:
     """fw-sim at x5, the companion over UDP, a ground station reading fw-sim's TCP port
     and, with `stall`, a second TCP client that connects once the companion is in
     OFFBOARD and never reads (a 4 kB receive buffer: it fills at once)."""
@@ -390,8 +397,8 @@ def test_a_tcp_client_that_stops_reading_does_not_stall_fw_sim(tmp_path,
     texts, bad = _whole_frames(f["received"])
     assert texts > 100 and bad == 0  # the staller got whole frames only, then EOF
     a0 = f["engaged"][1]
-    pace, clean_pace = _pace(f["gcs"], a0, a0 + 55.0), _pace(clean["gcs"], clean["engaged"][1],
-                                                             clean["engaged"][1] + 55.0)
+    pace, clean_pace = _pace(f["gcs"], a0, a0 + PACE_S), _pace(
+        clean["gcs"], clean["engaged"][1], clean["engaged"][1] + PACE_S)
     r, c = f["report"], clean["report"]
     print(f"stalled TCP client: {dropped} frames dropped for it, closed; {len(f['received'])} "
           f"bytes taken before it filled; RMSE after 20 s {r['rmse_settled_m'] * 1000:.2f} mm "
@@ -403,7 +410,7 @@ def test_a_tcp_client_that_stops_reading_does_not_stall_fw_sim(tmp_path,
     assert abs(r["rmse_settled_m"] - c["rmse_settled_m"]) <= 0.01, f["comp_err"][-3000:]
     assert abs(pace["ratio"] - SPEEDUP) <= 0.05 * SPEEDUP
     assert pace["max_gap_wall_s"] <= 0.1  # a 0.5 s stall per full client before
-    assert pace["samples"] >= 0.95 * 55.0 * 100
+    assert pace["samples"] >= 0.95 * PACE_S * 100
 
 
 def _whole_frames(data: bytes) -> tuple[int, int]:
