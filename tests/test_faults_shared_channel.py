@@ -1,13 +1,13 @@
 """Other talkers on a shared channel: a second ground station and a second vehicle.
 
 A radio modem on a shared channel delivers everyone's frames from one address. The test
-stands one between fw-sim (each personality) and fw-companion (`SharedRadio`: one UDP
-socket that relays both ways) and, while the companion flies MFPC-L1 on the circle, puts
-a ground station (system 255) and another vehicle (system 2) on the same channel. The
-ground station sends setpoints, a GUIDED command, parameter writes, a mode command and a
-disarm addressed to the companion (system 1, component 191), and a parameter write to
-the vehicle; the other vehicle sends its heartbeat in RTL and its own positions. Each
-frame reaches both the companion and the vehicle, as on a radio.
+stands one between fw-sim (each personality) and fw-companion (`SharedRadio`: the fault
+proxy with no faults, relaying both ways) and, while the companion flies MFPC-L1 on the
+circle, puts a ground station (system 255) and another vehicle (system 2) on the same
+channel. The ground station sends setpoints, a GUIDED command, parameter writes, a mode
+command and a disarm addressed to the companion (system 1, component 191), and a
+parameter write to the vehicle; the other vehicle sends its heartbeat in RTL and its own
+positions. Each frame reaches both the companion and the vehicle, as on a radio.
 
 What must hold: the companion acts on none of it (nothing but its flight's own messages
 goes out, its flight ends by duration and tracks as the same anchor in-process, within
@@ -20,8 +20,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import select
-import socket
 import threading
 import time
 from collections import Counter
@@ -29,6 +27,7 @@ from pathlib import Path
 
 import pytest
 
+from fwuav_tools.faultlink import FaultLink, Faults
 from mavlink_bridge import ids, px4
 from tests.bridge_support import free_port
 from tests.companion_support import (
@@ -61,51 +60,30 @@ PERSONALITIES = {
 
 class SharedRadio:
     """One UDP address carrying the vehicle's and everyone else's frames to the
-    companion, and the companion's frames back to the vehicle (fw-sim's address, once
-    heard from). `broadcast` puts a frame on the channel: to both ends."""
+    companion: the fault proxy with no faults (fwuav_tools.faultlink), relaying fw-sim
+    and the companion both ways, and `broadcast` putting other talkers' frames on the
+    channel from its sockets, to both ends."""
 
     def __init__(self, companion_port: int) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.port = self.sock.getsockname()[1]
-        self.companion = ("127.0.0.1", companion_port)
-        self.vehicle: tuple[str, int] | None = None
+        self.proxy = FaultLink(("127.0.0.1", 0), ("127.0.0.1", companion_port),
+                               fwd=Faults(), back=Faults())
+        self.port = self.proxy.listen_address[1]
         self.broadcast_frames = 0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._relay, daemon=True)
+        self._thread = threading.Thread(target=self.proxy.run, daemon=True)
         self._thread.start()
 
-    def _relay(self) -> None:
-        while not self._stop.is_set():
-            ready, _, _ = select.select([self.sock], [], [], 0.1)
-            if not ready:
-                continue
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except OSError:  # ICMP unreachable from an earlier send: nobody there yet
-                continue
-            if addr == self.companion:
-                if self.vehicle is not None:
-                    self._send(data, self.vehicle)
-            else:
-                self.vehicle = addr
-                self._send(data, self.companion)
-
-    def _send(self, data: bytes, addr: tuple[str, int]) -> None:
-        with contextlib.suppress(OSError):  # an end that is gone (at the end of a flight)
-            self.sock.sendto(data, addr)
-
     def broadcast(self, frames: list[bytes]) -> None:
+        proxy = self.proxy
         for data in frames:
-            self._send(data, self.companion)
-            if self.vehicle is not None:
-                self._send(data, self.vehicle)
+            with contextlib.suppress(OSError):  # an end that is gone (the flight ended)
+                proxy.forward_sock.sendto(data, proxy.forward_addr)
+                if proxy.client is not None:  # fw-sim, once heard from
+                    proxy.listen_sock.sendto(data, proxy.client)
             self.broadcast_frames += 1
 
     def close(self) -> None:
-        self._stop.set()
+        self.proxy.stop()
         self._thread.join(timeout=2.0)
-        self.sock.close()
 
 
 def _talkers() -> tuple[object, object]:
