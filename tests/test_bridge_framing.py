@@ -3,6 +3,7 @@ Link.decode_only): undecoded frames are counted, decoded ones are pymavlink's ow
 
 from __future__ import annotations
 
+import itertools
 import random
 
 import pytest
@@ -160,3 +161,43 @@ def test_subscriptions_and_responders_are_always_decoded(pool):
         sender.send(D.MAVLink_command_ack_message(511, 0))
         assert wait_until(lambda: vehicle.counters().received == 1)
         assert acks.get(1.0) is not None
+
+
+def test_send_payload_sends_the_frames_send_sends_and_leaves_signing_to_send(pool, tmp_path):
+    """Link.send_payload (the companion's setpoint of every step) against Link.send of
+    the same message, alternating on one link: the same bytes on the wire and in the
+    .tlog, one sequence; a signed link sends nothing that way (False)."""
+    from mavlink_bridge.core.vocabulary import AttitudeCommand
+    from mavlink_bridge.dialects import setpoints
+    from mavlink_bridge.wire.link import SigningSpec, Target
+
+    vehicle, port = pool.listener(heartbeat=None)
+    vehicle.keep_frames(1000)
+    sender = pool.open(f"udpout:127.0.0.1:{port}", source_system=7, source_component=191,
+                       heartbeat=None, tlog_path=tmp_path / "sent.tlog")
+    rng, target = random.Random(5), Target(1, 1)
+    commands = [AttitudeCommand(rng.uniform(-1, 1), rng.uniform(-0.5, 0.5),
+                                rng.uniform(-3, 3), rng.random()) for _ in range(40)]
+    for k, cmd in enumerate(commands):
+        if k % 2:
+            sender.send(setpoints.encode_attitude(cmd, target, time_boot_ms=k))
+        else:
+            payload = setpoints.attitude_payload(cmd, target, time_boot_ms=k)
+            assert sender.send_payload(setpoints.ATTITUDE_TARGET_ID, payload) is True
+    assert wait_until(lambda: vehicle.counters().received == len(commands))
+    mav = D.MAVLink(None, srcSystem=7, srcComponent=191)
+    want = []
+    for k, cmd in enumerate(commands):
+        mav.seq = k
+        want.append(bytes(setpoints.encode_attitude(cmd, target, time_boot_ms=k).pack(mav)))
+    assert vehicle.drain_frames() == want
+    assert sender.counters().sent == len(commands) and vehicle.counters().lost == 0
+    sender.close()
+    logged = (tmp_path / "sent.tlog").read_bytes()
+    assert b"".join(logged[i + 8:i + 8 + len(f)] for i, f in zip(
+        itertools.accumulate([0] + [8 + len(f) for f in want[:-1]]), want)) == b"".join(want)
+    signed = pool.open(f"udpout:127.0.0.1:{port}", source_system=8, heartbeat=None,
+                       signing=SigningSpec.from_passphrase("fwuav test key"))
+    payload = setpoints.attitude_payload(commands[0], target)
+    assert signed.send_payload(setpoints.ATTITUDE_TARGET_ID, payload) is False
+    assert signed.counters().sent == 0

@@ -13,8 +13,9 @@ as pymavlink takes it.
 
 `encode_v2` is the other direction: the unsigned MAVLink 2 frame pymavlink's
 `msg.pack(mav)` makes, byte for byte, without its generic steps (a header object, a
-byte-by-byte trim of trailing zeros, a checksum object): the companion packs one
-setpoint per control step.
+byte-by-byte trim of trailing zeros, a checksum object); `frame_v2` frames a payload
+already packed in the message's wire order, for a sender that packs its one setpoint
+per control step from values, without a message object (Link.send_payload).
 """
 
 from __future__ import annotations
@@ -51,7 +52,14 @@ def _template(cls: type) -> dict[str, object]:
     return {k: v for k, v in made.items() if k.startswith("_")}
 
 
-_PLAIN = {msg_id: (cls, cls.unpacker, tuple(cls.orders), cls.unpacker.size,
+def _reorder(order: list[int]) -> Callable[[tuple], tuple]:
+    """The unpacked wire-order values in the message's field order (one C call)."""
+    if len(order) < 2:  # itemgetter of one index gives the value, of none it fails
+        return lambda t: tuple(t[i] for i in order)
+    return operator.itemgetter(*order)
+
+
+_PLAIN = {msg_id: (cls, cls.unpacker, _reorder(cls.orders), cls.unpacker.size,
                    tuple(cls.fieldnames), _template(cls))
           for msg_id, cls in ids.dialect.mavlink_map.items() if _plain(cls)}
 _Header = ids.dialect.MAVLink_header
@@ -73,7 +81,7 @@ def decode_plain(frame: bytes, msg_id: int) -> Message:
     msg = _new(cls)  # what cls(*fields) makes, without its two layers of __init__
     fields = msg.__dict__
     fields.update(template)
-    fields.update(zip(names, [t[i] for i in order]))
+    fields.update(zip(names, order(t)))
     fields["_msgbuf"] = buf = bytearray(frame)
     fields["_payload"] = buf[6:-2]  # pymavlink's own slice (from byte 6, for MAVLink 1)
     fields["_crc"] = crc
@@ -82,10 +90,12 @@ def decode_plain(frame: bytes, msg_id: int) -> Message:
     return msg
 
 
-def _crc(data: bytes) -> int:
-    if _crc16 is not None:
-        return _crc16(data)
-    return ids.dialect.x25crc(data).crc  # pragma: no cover
+def _x25(data: bytes) -> int:  # pragma: no cover - without fastcrc
+    return ids.dialect.x25crc(data).crc
+
+
+_crc: Callable[[bytes], int] = _crc16 if _crc16 is not None else _x25
+"""The X.25 checksum of MAVLink (fastcrc's C function itself where installed)."""
 
 
 class Framer:
@@ -190,7 +200,14 @@ def encode_v2(msg: Message, seq: int, system_id: int, component_id: int) -> byte
             else:
                 flat.append(value)
         values = flat
-    payload = packer.pack(*values)
+    return frame_v2(msg_id, packer.pack(*values), seq, system_id, component_id)
+
+
+def frame_v2(msg_id: int, payload: bytes, seq: int, system_id: int, component_id: int
+             ) -> bytes:
+    """The unsigned MAVLink 2 frame of a payload packed in its message's wire order (the
+    bytes of pymavlink's `cls.unpacker.pack(...)`, untrimmed), as pymavlink's pack makes it:
+    trailing zeros trimmed, header, checksum with the message's CRC_EXTRA."""
     payload = payload.rstrip(b"\0") or payload[:1]  # MAVLink 2 trims trailing zeros
     frame = _HEADER_V2.pack(_V2, len(payload), 0, 0, seq, system_id, component_id,
                             msg_id & 0xFFFF, msg_id >> 16) + payload

@@ -49,7 +49,7 @@ from mavlink_bridge.core.errors import ConfigError, LinkError
 from mavlink_bridge.core.messages import Message, message_source, message_to_dict
 from mavlink_bridge.wire.connections import open_transport
 from mavlink_bridge.wire.delay import MAX_DELAY_S, DelayLine
-from mavlink_bridge.wire.framing import Framer, encode_v2
+from mavlink_bridge.wire.framing import Framer, encode_v2, frame_v2
 from mavlink_bridge.wire.identity import (
     COMPANION_HEARTBEAT,
     DEFAULT_TARGET,
@@ -202,7 +202,8 @@ class Link:
         self._batch_depth = 0
         self._count_lock = threading.Lock()
         self._queue: collections.deque[Message] = collections.deque(maxlen=queue_size)
-        self._queue_cond = threading.Condition()
+        self._queue_lock = threading.RLock()  # the condition's own: `with` it costs no call
+        self._queue_cond = threading.Condition(self._queue_lock)
         self._subs: tuple[Subscription, ...] = ()
         self._responders: dict[str, Callable[[Message], None]] = {}
         self._parsers: dict[tuple[int, object], object] = {}
@@ -325,6 +326,21 @@ class Link:
         mav.seq = (mav.seq + 1) % 256
         self._write(frame)
 
+    def send_payload(self, msg_id: int, payload: bytes) -> bool:
+        """Send a payload packed in its message's wire order (setpoints.attitude_payload)
+        with our ids and the next sequence number: the frame send() sends for that
+        message, without a message object (a control loop's one setpoint per step).
+        False, and nothing sent, on a signed link: send() the message there."""
+        if self._mav.signing.sign_outgoing:
+            return False
+        with self._send_lock:
+            mav = self._mav
+            frame = frame_v2(msg_id, payload, mav.seq, self.source_system,
+                             self.source_component)
+            mav.seq = (mav.seq + 1) % 256
+            self._write(frame)
+        return True
+
     def forward(self, msg: Message) -> None:
         """Send a received message's frame unchanged (its ids, sequence, signature)."""
         with self._send_lock:
@@ -367,8 +383,10 @@ class Link:
             self._tlog.write(frame, SENT_CHANNEL)
         if self._batch is not None:
             self._batch.append(frame)
-            return
-        self._write_out(frame, 1)
+        elif self._delay is not None:
+            self._delay.put(frame, 1)
+        else:
+            self._write_now(frame, 1)
 
     def _write_out(self, data: bytes, frames: int) -> None:
         if self._delay is not None:
@@ -383,7 +401,8 @@ class Link:
                 reached += t.write(data, frames)
         with self._count_lock:
             self._n["sent"] += frames
-            self._n["send_failures"] += frames if reached == 0 else 0
+            if reached == 0:
+                self._n["send_failures"] += frames
 
     def set_source_system(self, system_id: int) -> None:
         """Send as system_id from the next message on (an onboard computer takes its
@@ -474,9 +493,12 @@ class Link:
 
     def drain(self) -> list[Message]:
         """Every message waiting now, oldest first, without waiting."""
-        with self._queue_cond:
-            out = list(self._queue)
-            self._queue.clear()
+        queue = self._queue
+        if not queue:  # what comes meanwhile waits for the next call, as it would
+            return []
+        with self._queue_lock:
+            out = list(queue)
+            queue.clear()
         return out
 
     def set_responder(self, msg_type: str, handler: Callable[[Message], None] | None) -> None:
@@ -745,8 +767,13 @@ class Link:
             if kind == "BAD_DATA":
                 self._count_bad(str(msg.reason))
                 continue
-            if pins is not None and self._spoofed(msg, origin, arrived_perf_s):
-                continue
+            if pins is not None:
+                header = msg._header
+                pin = pins.get((header.srcSystem, header.srcComponent))
+                if pin is not None and pin[0] == origin:  # its pinned address: fresh
+                    pin[1] = arrived_perf_s
+                elif self._spoofed(msg, origin, arrived_perf_s):
+                    continue
             # arrival stamps: _timestamp as pymavlink's own mavfile sets it (wall clock),
             # rx_perf_s for latencies measured from arrival, not from when it was read
             msg._timestamp = arrived_s
@@ -769,7 +796,7 @@ class Link:
         if not out:
             return 0
         queue = self._queue
-        with self._queue_cond:
+        with self._queue_lock:
             dropped = max(0, len(queue) + len(out) - queue.maxlen)  # type: ignore[operator]
             queue.extend(out)
             self._queue_cond.notify()
@@ -778,7 +805,8 @@ class Link:
             if dropped:
                 self._n["dropped"] += dropped
         for sub in self._subs:
-            sub._offer_many(out)
+            if not sub.paused:
+                sub._offer_many(out)
         return len(out)
 
     def _frame(self, index: int, key: object, data: bytes) -> list[Message]:

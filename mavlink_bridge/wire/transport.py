@@ -239,21 +239,23 @@ class UdpTransport(Transport):
                 if exc.errno in (errno.ECONNREFUSED, errno.EAGAIN):
                     break
                 raise
-            if self.destination is None:
-                self._remember(addr)
+            if self.destination is None:  # udpin: remember who sent, newest last
+                clients = self.clients
+                clients[addr] = time.monotonic()
+                if len(clients) > _MAX_UDP_CLIENTS:
+                    del clients[min(clients, key=clients.__getitem__)]
             chunks.append((addr, data))
         return chunks
 
-    def _remember(self, addr: tuple[str, int]) -> None:
-        self.clients[addr] = time.monotonic()
-        if len(self.clients) > _MAX_UDP_CLIENTS:
-            oldest = min(self.clients, key=self.clients.__getitem__)
-            del self.clients[oldest]
-
     def write(self, buf: bytes, frames: int = 1) -> int:
-        targets = [self.destination] if self.destination else list(self.clients)
+        if self.destination is not None:  # udpout: one address
+            try:
+                self.sock.sendto(buf, self.destination)
+            except OSError:
+                return 0
+            return 1
         sent = 0
-        for addr in targets:
+        for addr in list(self.clients):
             try:
                 self.sock.sendto(buf, addr)
                 sent += 1
