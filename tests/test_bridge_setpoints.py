@@ -186,3 +186,38 @@ def test_other_velocity_masks_stay_refused():
     with pytest.raises(SetpointRejected) as info:  # position + velocity (MAVSDK's pv)
         setpoints.decode_setpoint(_velocity_ned(25.0, 0.0, 0.0, mask=2496))
     assert info.value.code == "type_mask" and "2503" in str(info.value)
+
+
+def test_attitude_payload_frames_byte_for_byte_as_pymavlink_packs_encode_attitude():
+    """The setpoint packed from values (the companion's every step) against pymavlink's
+    pack of encode_attitude's message: random commands, ids, sequence numbers, times."""
+    from mavlink_bridge.wire.framing import frame_v2
+
+    rng = random.Random(28)
+    for k in range(2000):
+        cmd = AttitudeCommand(rng.uniform(-math.pi, math.pi), rng.uniform(-1.5, 1.5),
+                              rng.uniform(-10.0, 10.0), rng.choice([0.0, 1.0, rng.random()]))
+        target = Target(rng.randrange(256), rng.randrange(256))
+        t_ms, seq = rng.randrange(2**32), rng.randrange(256)
+        system, component = rng.randrange(1, 256), rng.randrange(1, 256)
+        mav = ids.dialect.MAVLink(None, srcSystem=system, srcComponent=component)
+        mav.seq = seq
+        want = bytes(setpoints.encode_attitude(cmd, target, time_boot_ms=t_ms).pack(mav))
+        payload = setpoints.attitude_payload(cmd, target, time_boot_ms=t_ms)
+        assert payload is not None
+        assert frame_v2(setpoints.ATTITUDE_TARGET_ID, payload, seq, system, component) == want, k
+
+
+@pytest.mark.parametrize("cmd", [AttitudeCommand(math.nan, 0.0, 0.0, 0.5),
+                                 AttitudeCommand(0.0, 0.0, math.inf, 0.5),
+                                 AttitudeCommand(0.0, 2.0, 0.0, 0.5),
+                                 AttitudeCommand(0.0, 0.0, 0.0, 1.01)])
+def test_attitude_payload_refuses_what_encode_attitude_refuses(cmd):
+    with pytest.raises(SetpointRejected) as packed:
+        setpoints.attitude_payload(cmd, Target())
+    with pytest.raises(SetpointRejected) as built:
+        setpoints.encode_attitude(cmd, Target())
+    assert (packed.value.code, packed.value.reason) == (built.value.code, built.value.reason)
+    with pytest.raises(ConfigError, match="cannot pack"):
+        setpoints.attitude_payload(AttitudeCommand(0.1, 0.0, 0.0, 0.5), Target(),
+                                   time_boot_ms=2**32)

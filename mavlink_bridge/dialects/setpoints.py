@@ -30,6 +30,7 @@ whose text gives the field and value.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 
 from mavlink_bridge.core import ids
@@ -109,9 +110,12 @@ def check_attitude(cmd: AttitudeCommand, limits: SetpointLimits = DEFAULT_LIMITS
     if not math.isfinite(cmd.roll_rad + cmd.pitch_rad + cmd.yaw_rad + cmd.thrust):
         for name in ("roll_rad", "pitch_rad", "yaw_rad", "thrust"):  # which one
             _finite(name, getattr(cmd, name))
-    _within("roll_rad", cmd.roll_rad, -limits.roll_max_rad, limits.roll_max_rad)
-    _within("pitch_rad", cmd.pitch_rad, -limits.pitch_max_rad, limits.pitch_max_rad)
-    _within("thrust", cmd.thrust, 0.0, 1.0)
+    roll_max, pitch_max = limits.roll_max_rad, limits.pitch_max_rad
+    if not (-roll_max <= cmd.roll_rad <= roll_max and -pitch_max <= cmd.pitch_rad <= pitch_max
+            and 0.0 <= cmd.thrust <= 1.0):  # all inside: one test; else which one
+        _within("roll_rad", cmd.roll_rad, -roll_max, roll_max)
+        _within("pitch_rad", cmd.pitch_rad, -pitch_max, pitch_max)
+        _within("thrust", cmd.thrust, 0.0, 1.0)
 
 
 def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
@@ -216,6 +220,37 @@ def encode_attitude(
         time_boot_ms, target.system_id, target.component_id, ids.ATTITUDE_TYPE_MASK, q,
         0.0, 0.0, 0.0, cmd.thrust,
     )  # fmt: skip
+
+
+ATTITUDE_TARGET_ID = ids.dialect.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
+_ATTITUDE_TARGET = ids.dialect.MAVLink_set_attitude_target_message
+_ATTITUDE_PACKER = (_ATTITUDE_TARGET.unpacker if list(_ATTITUDE_TARGET.ordered_fieldnames) == [
+    "time_boot_ms", "q", "body_roll_rate", "body_pitch_rate", "body_yaw_rate", "thrust",
+    "target_system", "target_component", "type_mask"] else None)
+"""SET_ATTITUDE_TARGET's wire layout as attitude_payload packs it (None if pymavlink's
+dialect were to lay it out otherwise: the message is then always built and packed)."""
+
+
+def attitude_payload(
+    cmd: AttitudeCommand,
+    target: Target,
+    *,
+    time_boot_ms: int = 0,
+    limits: SetpointLimits = DEFAULT_LIMITS,
+) -> bytes | None:
+    """The payload of encode_attitude's message as its pack() lays it out (untrimmed),
+    without the message: the same checks, the same bytes, for Link.send_payload (the
+    one setpoint of every control step). None where the layout is not known."""
+    check_attitude(cmd, limits)
+    if _ATTITUDE_PACKER is None:
+        return None
+    w, x, y, z = euler_to_quaternion(cmd.roll_rad, cmd.pitch_rad, cmd.yaw_rad)
+    try:
+        return _ATTITUDE_PACKER.pack(time_boot_ms, w, x, y, z, 0.0, 0.0, 0.0, cmd.thrust,
+                                     target.system_id, target.component_id,
+                                     ids.ATTITUDE_TYPE_MASK)
+    except struct.error as exc:  # as Link.send says of a message that does not pack
+        raise ConfigError(f"cannot pack {_ATTITUDE_TARGET.__name__}: {exc}") from exc
 
 
 def decode_attitude(msg: Message, limits: SetpointLimits = DEFAULT_LIMITS) -> AttitudeCommand:
