@@ -36,6 +36,8 @@ from mavlink_bridge.core.messages import Message
 from mavlink_bridge.core.vocabulary import AttitudeCommand, GuidanceCommand, VehicleState, wrap_pi
 from mavlink_bridge.dialects import ardupilot
 from mavlink_bridge.dialects.setpoints import (
+    ATTITUDE_TARGET_ID,
+    attitude_payload,
     check_guidance,
     encode_attitude,
     encode_guidance,
@@ -44,6 +46,8 @@ from mavlink_bridge.dialects.setpoints import (
 from mavlink_bridge.wire.link import Target
 
 Send = Callable[[Message], None]
+SendPayload = Callable[[int, bytes], bool]
+"""Link.send_payload: (message id, payload in wire order) -> sent (False: send the message)."""
 Clock = Callable[[], int]
 """time_boot_ms of the companion (the link's clock)."""
 
@@ -70,13 +74,19 @@ class SetpointWriter:
 
 
 class AttitudeWriter(SetpointWriter):
+    """SET_ATTITUDE_TARGET from the attitude loop. With `send_payload` (Link.send_payload)
+    each one goes out packed from its values, without a message object: the same frame;
+    where that returns False (a signed link) the message is built and sent."""
+
     name = "attitude"
     needs_airspeed = True
 
     def __init__(self, send: Send, target: Target, clock: Clock,
-                 loop: AttitudeLoop | None = None) -> None:
+                 loop: AttitudeLoop | None = None,
+                 send_payload: SendPayload | None = None) -> None:
         super().__init__(send, target, clock)
         self.loop = loop if loop is not None else AttitudeLoop()
+        self.send_payload = send_payload
 
     def reset(self) -> None:
         self.loop.reset()
@@ -89,7 +99,12 @@ class AttitudeWriter(SetpointWriter):
         self._send(self.loop.update(state, command))
 
     def _send(self, command: AttitudeCommand) -> None:
-        self.send(encode_attitude(command, self.target, time_boot_ms=self.clock()))
+        time_boot_ms = self.clock()
+        if self.send_payload is not None:
+            payload = attitude_payload(command, self.target, time_boot_ms=time_boot_ms)
+            if payload is not None and self.send_payload(ATTITUDE_TARGET_ID, payload):
+                return
+        self.send(encode_attitude(command, self.target, time_boot_ms=time_boot_ms))
 
 
 class PathWriter(SetpointWriter):

@@ -46,8 +46,9 @@ def make_writer(s: SessionState, setpoint: str) -> SetpointWriter:
     """The writer of this setpoint mode, sending on the link (printing in a dry run)."""
     send = (lambda msg: print_setpoint(s, msg)) if s.config.dry_run else s.link.send
     clock = s.link.time_boot_ms
-    if setpoint == "attitude":
-        return AttitudeWriter(send, s.target, clock, s.attitude_loop)
+    if setpoint == "attitude":  # packed from values where the link can (send_payload)
+        fast = None if s.config.dry_run else getattr(s.link, "send_payload", None)
+        return AttitudeWriter(send, s.target, clock, s.attitude_loop, fast)
     if setpoint == "guided":
         return GuidedWriter(send, s.target, clock, s.guided)
     return WRITERS[setpoint](send, s.target, clock)
