@@ -147,7 +147,8 @@ class FlightLoop:
         that sends the command first keeps the scoring (the cross-track search, ~20 %
         of a step) out of its latency. `truth` is scored against the reference at its
         own time (a state predicted ahead is flown on the reference of its later time)."""
-        self.score_pending()
+        if self._pending is not None:
+            self.score_pending()
         ref = self.trajectory.reference(state.time_s, self._preview_s)
         if not self._started:
             self.controller.reset(state, ref)

@@ -128,7 +128,8 @@ def fly_samples(s: SessionState, loop: FlightLoop, anchor: VehicleState, tally: 
         elif reason:
             return reason
         step(s, loop, state, t_rx, tally)
-        status.show(state.time_s - anchor.time_s, loop.last, tally)
+        if status.enabled:
+            status.show(state.time_s - anchor.time_s, loop.last, tally)
         if loop.diverged:
             return "diverged"
     return "stopped" if s.stop_event.is_set() else "telemetry lost"
@@ -147,7 +148,10 @@ def step(s: SessionState, loop: FlightLoop, state: VehicleState, t_rx: float,
     if lead:
         s.predicted_samples += 1
     try:
-        with s.answers.sample():
+        if s.answers.enabled:  # its messages and the answer in one datagram
+            with s.answers.sample():
+                s.writer.write(flown, command)  # type: ignore[union-attr]
+        else:
             s.writer.write(flown, command)  # type: ignore[union-attr]
     except SetpointRejected as exc:
         s.rejected_local += 1

@@ -120,11 +120,9 @@ def samples(s: SessionState, first: VehicleState, tally: Tally
     while True:
         msgs = poll(s, s.config.timeout_s)
         kinds = [m.get_type() for m in msgs]
-        last_tick = next((m for m, k in zip(reversed(msgs), reversed(kinds))
-                          if k == TICK_MESSAGE), None)
-        if last_tick is None:
+        if TICK_MESSAGE not in kinds:
             return
-        newest_ms = last_tick.time_boot_ms
+        newest_ms = msgs[len(kinds) - 1 - kinds[::-1].index(TICK_MESSAGE)].time_boot_ms
         newest_s, oldest_s = newest_ms / 1000.0, (newest_ms - lag_ms) / 1000.0 - 1e-9
         if s.watch is not None:  # in arrival order, before the status jumps ahead
             s.watch.scan(msgs)
@@ -141,11 +139,12 @@ def samples(s: SessionState, first: VehicleState, tally: Tally
             if state.time_s < oldest_s:
                 tally.skipped += 1
                 continue
-            if too_old(s, msg):
+            t_rx = arrival(msg)
+            if too_old(s, msg, t_rx):
                 s.stale_samples += 1
                 continue
             tally.late += state.time_s < newest_s
-            yield state, arrival(msg)
+            yield state, t_rx
 
 
 def take(s: SessionState, msg: Message, kind: str = "") -> VehicleState | None:
@@ -156,7 +155,7 @@ def take(s: SessionState, msg: Message, kind: str = "") -> VehicleState | None:
     kind = kind or msg.get_type()
     if kind in s.sync_reads:
         s.sync.on_message(msg)
-    state = s.decoder.update(msg) if kind in DECODED_TYPES else None
+    state = s.decoder.update(msg, kind) if kind in DECODED_TYPES else None
     if state is None:
         if kind == "HEARTBEAT":
             _heartbeat(s)
@@ -170,13 +169,14 @@ def take(s: SessionState, msg: Message, kind: str = "") -> VehicleState | None:
     return state
 
 
-def too_old(s: SessionState, msg: Message) -> bool:
+def too_old(s: SessionState, msg: Message, t_rx: float | None = None) -> bool:
     """Older than max_sample_age_s of vehicle time by the TIMESYNC estimate (False
-    until the estimate has settled)."""
+    until the estimate has settled); t_rx is arrival(msg) when the caller has it."""
     sync = s.sync
     if len(sync.samples) < sync.best:
         return False
-    age_s = sync.age_s(msg.time_boot_ms, arrival(msg)) * sync.rate_est
+    age_s = sync.age_s(msg.time_boot_ms, arrival(msg) if t_rx is None else t_rx
+                       ) * sync.rate_est
     return age_s > s.config.max_sample_age_s
 
 

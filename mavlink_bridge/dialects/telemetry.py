@@ -229,9 +229,10 @@ class TelemetryDecoder:
         return msg.get_srcSystem() == self.system_id and (
             self.component_id is None or msg.get_srcComponent() == self.component_id)
 
-    def update(self, msg: Message) -> VehicleState | None:
-        """Take one message; a new VehicleState when it is a new LOCAL_POSITION_NED."""
-        kind = msg.get_type()
+    def update(self, msg: Message, kind: str = "") -> VehicleState | None:
+        """Take one message; a new VehicleState when it is a new LOCAL_POSITION_NED.
+        `kind` is msg.get_type() when the caller has it."""
+        kind = kind or msg.get_type()
         if kind not in DECODED_TYPES:
             return None
         if not self._accepts(msg, kind):
