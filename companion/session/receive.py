@@ -60,6 +60,7 @@ def poll(s: SessionState, timeout_s: float) -> list[Message]:
     deadline = time.monotonic() + timeout_s
     tick, link = s.tick, s.link
     assert tick is not None
+    foreground = link.in_foreground  # in flight: this thread reads the sockets itself
     msgs: list[Message] = []
     while True:
         now = time.monotonic()
@@ -80,7 +81,7 @@ def poll(s: SessionState, timeout_s: float) -> list[Message]:
         left = deadline - time.monotonic()
         if left <= 0 or s.stop_event.is_set():
             return msgs
-        if link.in_foreground:  # in flight: this thread reads the sockets itself
+        if foreground:
             link.pump(min(left, POLL_S))
             continue
         # sleep until the next position sample: one wake-up per tick, not per message

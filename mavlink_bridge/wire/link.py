@@ -694,7 +694,10 @@ class Link:
 
     def _fd_map(self) -> dict[int, int]:
         """Every endpoint's file descriptors -> the endpoint's index."""
-        return {fd: i for i, t in enumerate(self._transports) for fd in t.fds()}
+        transports = self._transports
+        if len(transports) == 1:  # the usual link: one endpoint
+            return dict.fromkeys(transports[0].fds(), 0)
+        return {fd: i for i, t in enumerate(transports) for fd in t.fds()}
 
     def _read_ready(self, ready: list[int], fd_map: dict[int, int]) -> int:
         """Read, parse and queue what waits on the ready endpoint fds; messages queued."""
