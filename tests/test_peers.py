@@ -110,7 +110,8 @@ def test_cold_step_measurement_times_every_kind_of_gap():
 def test_session_step_measurement_flies_every_sample_through_the_session():
     from tools import bench_session_step
 
-    cpu = bench_session_step.one_round(60)
-    assert set(cpu) == set(bench_session_step.GAPS_S)
-    assert [len(v) for v in cpu.values()] == [20, 20]  # 60 samples, the first 20 warm up
-    assert all(us > 0.0 for v in cpu.values() for us in v), cpu
+    for fly in (bench_session_step.one_round, bench_session_step.floor_round):
+        cpu = fly(60)
+        assert set(cpu) == set(bench_session_step.GAPS_S)
+        assert [len(v) for v in cpu.values()] == [20, 20]  # 60 samples, 20 warm up
+        assert all(us > 0.0 for v in cpu.values() for us in v), cpu

@@ -1,6 +1,6 @@
 """fw-companion's per-sample path in one process: the CPU of one flown sample.
 
-    python -m tools.bench_session_step [--steps 2000] [--rounds 3]
+    python -m tools.bench_session_step [--steps 2000] [--rounds 3] [--only session|floor]
 
 A real Link (udpin on 127.0.0.1, decode_only, pinned sources, in foreground) and a real
 SessionState with MFPC-L1 on the circle and the PX4 attitude writer; a plain UDP socket
@@ -12,6 +12,11 @@ datagram's send to the step's return. The gap before each sample alternates betw
 none (hot) and a 10 ms sleep (as at 100 Hz in flight), so that the host's drift hits
 both alike. The vehicle does not follow the setpoints (the states are a fixed circle):
 the work per sample is what matters here, and it is the same on every run.
+
+`floor` flies the same datagrams through the peers bench's bound instead
+(fwuav_tools.peers.floor_mfpc_l1: one blocking recv, the frames cut and decoded, MFPC-L1,
+the attitude loop, one setpoint packed and sent; no session, no link): the same law on
+the same samples, so the difference between the two is the session's and the link's.
 
 Prints the median and mean (us) per gap and round, and the host's load average.
 Nothing here is stored: it is for comparing two versions of the code on one host,
@@ -123,17 +128,67 @@ def one_round(steps: int) -> dict[float, list[float]]:
         vehicle.close()
 
 
+def floor_round(steps: int) -> dict[float, list[float]]:
+    """As one_round, through floor_mfpc_l1's step instead of the session."""
+    from fwuav_tools.peers.floor_mfpc_l1 import flying_step
+    from mavlink_bridge.wire.framing import Framer
+
+    wanted = frozenset(ids.message_id(n) for n in ("HEARTBEAT", "ATTITUDE",
+                                                    "LOCAL_POSITION_NED", "VFR_HUD"))
+    framer, fly = Framer(_D.MAVLink(None), wanted), flying_step(1.0 / PERIOD_S)
+    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    client = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        vehicle.bind(("127.0.0.1", 0))
+        vehicle.setblocking(False)
+        client.bind(("127.0.0.1", 0))
+        address, back = client.getsockname(), vehicle.getsockname()
+        cpu: dict[float, list[float]] = {gap: [] for gap in GAPS_S}
+        grams = _datagrams(steps + 1)
+
+        def answer(gram: bytes) -> None:
+            vehicle.sendto(gram, address)
+            for _msg_id, _frame, msg in framer.feed(client.recv(65536)):
+                frame = fly(msg) if msg is not None else None
+                if frame is not None:
+                    client.sendto(frame, back)
+
+        answer(grams[0] + grams[1])  # the anchor
+        for k, gram in enumerate(grams[2:]):
+            gap = GAPS_S[k % len(GAPS_S)]
+            if gap:
+                time.sleep(gap)
+            try:
+                while vehicle.recv(65536):
+                    pass
+            except BlockingIOError:
+                pass
+            c0 = time.thread_time_ns()
+            answer(gram)
+            if k >= 20:
+                cpu[gap].append((time.thread_time_ns() - c0) * 1e-3)
+        return cpu
+    finally:
+        vehicle.close()
+        client.close()
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--only", choices=("session", "floor"))
     args = parser.parse_args(argv)
     print(f"load average at start {os.getloadavg()[0]:.2f}")
+    kinds = {"session": one_round, "floor": floor_round}
     for rnd in range(args.rounds):
-        cpu = one_round(args.steps)
-        cells = "  ".join(f"gap {gap * 1e3:g} ms: median {statistics.median(v):6.1f} us, "
-                          f"mean {statistics.fmean(v):6.1f} us" for gap, v in cpu.items())
-        print(f"round {rnd + 1}: {cells}")
+        for name, fly in kinds.items():
+            if args.only not in (None, name):
+                continue
+            cpu = fly(args.steps)
+            cells = "  ".join(f"gap {gap * 1e3:g} ms: median {statistics.median(v):6.1f} us, "
+                              f"mean {statistics.fmean(v):6.1f} us" for gap, v in cpu.items())
+            print(f"round {rnd + 1} {name:7s}: {cells}")
     print(f"load average at end {os.getloadavg()[0]:.2f}")
     return 0
 
