@@ -49,6 +49,13 @@ even at nice 19, doubles a flight's median latency on this 2-core machine
 (tests/run_split.py)."""
 
 
+UART_MODULES = frozenset({"test_bridge_timesync", "test_companion_serial", "test_sim_serial"})
+"""Real-time modules that pace bytes through pty pairs or measure TIMESYNC ages: one after
+the other on one worker of the real-time session (tests/run_split.py REALTIME_WORKERS).
+With two such modules side by side a 921600 cable lost a frame and a sample's age came
+out below -rtt_min/2; beside one Zenoh or fleet module they keep their margins."""
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """Mark the `cpu` and `realtime` modules. Tests marked `cluster` run last: a Dask
     cluster leaves threads in this process (its event loop, offload pools) that would
@@ -58,4 +65,7 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
             item.add_marker(pytest.mark.cpu)
         elif item.path.stem in REALTIME_MODULES:
             item.add_marker(pytest.mark.realtime)
+        if item.get_closest_marker("realtime") is not None:  # a worker per group
+            group = "uart" if item.path.stem in UART_MODULES else item.path.stem
+            item.add_marker(pytest.mark.xdist_group(group))
     items.sort(key=lambda item: item.get_closest_marker("cluster") is not None)

@@ -5,11 +5,13 @@
    rest but the `realtime` ones: the lockstep flights (fw-sim --lockstep, whose figures
    do not depend on the host) and the other subprocess tests, MAIN_WORKERS modules at
    a time.
-2. Then, alone, the `realtime` tests (tests/conftest.py REALTIME_MODULES and the
-   real-time latency flight): their subject is the wall clock, and a CPU-bound
-   neighbour slows a flight's steps whatever its priority (measured: two nice-19 or
-   SCHED_IDLE busy loops double the median latency of a speed-up-5 flight and triple its
-   p99), so nothing of the suite's own runs beside them.
+2. Then the `realtime` tests (tests/conftest.py REALTIME_MODULES and the real-time
+   latency flight), with none of the others: their subject is the wall clock, and a
+   CPU-bound neighbour slows a flight's steps whatever its priority (measured: two
+   nice-19 or SCHED_IDLE busy loops double the median latency of a speed-up-5 flight and
+   triple its p99). They use a third of a core between them, so they run
+   REALTIME_WORKERS at a time, the pty and TIMESYNC modules one after the other on one
+   worker (tests/conftest.py UART_MODULES).
 
 The cpu session's output is kept in a file and printed when it ends; each session's
 wall time is printed, then the count over all three (from their JUnit files), and the
@@ -33,6 +35,9 @@ MAIN_WORKERS = 3
 mostly wait on subprocesses paced by the wall clock or in lockstep, and use under half a
 core on average (load average 0.5 over a whole run on two cores), so three side by side
 take the wall time down by about as much without starving each other."""
+REALTIME_WORKERS = 2
+"""Real-time modules at once: alone they take 162 s of wall time and 48 s of CPU; two at a
+time 95 s, every margin kept (three at a time failed two pty tests: UART_MODULES)."""
 
 
 def _session(name: str, marks: str, scratch: Path, extra: list[str]) -> list[str]:
@@ -62,7 +67,8 @@ def main(argv: list[str] | None = None) -> int:
     cpu_cmd = ["nice", "-n", "19", *_session("cpu", "cpu", scratch, extra)]
     main_cmd = _session("main", "not cpu and not realtime", scratch,
                         ["-n", str(MAIN_WORKERS), "--dist", "loadfile", *extra])
-    rt_cmd = _session("realtime", "realtime and not cpu", scratch, extra)
+    rt_cmd = _session("realtime", "realtime and not cpu", scratch,
+                      ["-n", str(REALTIME_WORKERS), "--dist", "loadgroup", *extra])
     print(f"cpu tests at nice 19 beside the others; their output: {cpu_log}", flush=True)
     start = time.monotonic()
     with cpu_log.open("w") as out:
@@ -78,7 +84,8 @@ def main(argv: list[str] | None = None) -> int:
                 cpu.wait()
     print("\n--- cpu tests ---", flush=True)
     print(cpu_log.read_text(), flush=True)
-    print(f"--- real-time tests, alone (after {time.monotonic() - start:.0f} s) ---",
+    print(f"--- real-time tests, {REALTIME_WORKERS} at a time "
+          f"(after {time.monotonic() - start:.0f} s) ---",
           flush=True)
     rt_code = subprocess.call(rt_cmd, cwd=root)
     total_s = time.monotonic() - start
