@@ -82,6 +82,23 @@ def _kron2(a: np.ndarray, m: np.ndarray) -> np.ndarray:
     return (a[:, None, :, None] * m[None, :, None, :]).reshape(2 * n, 2 * n)
 
 
+def _inverse(a: np.ndarray) -> np.ndarray:
+    """np.linalg.inv(a) for a float matrix known to be invertible (here unit lower
+    triangular): the LAPACK call itself, without the wrapper's type and shape checks
+    and its error-state context, which after a 10 ms gap cost more than the inverse."""
+    if _gufunc_inv is None:  # pragma: no cover - another numpy layout
+        return np.linalg.inv(a)
+    return _gufunc_inv(a, signature="d->d")
+
+
+try:
+    from numpy.linalg import _umath_linalg
+
+    _gufunc_inv = _umath_linalg.inv
+except (ImportError, AttributeError):  # pragma: no cover
+    _gufunc_inv = None
+
+
 class RollingOptimiser:
     """The QP of eqs (15)-(16) for the 2-input, 2-output CFDL prediction model.
 
@@ -105,9 +122,12 @@ class RollingOptimiser:
         self.T = self.L @ avg
         D = (np.eye(N) - np.eye(N, k=-1))[1:]  # changes within the plan
         self.W = np.kron(np.eye(N), np.diag([g.q_along, g.q_cross]))
+        self._w_col = np.diag(self.W).copy()[:, None]  # W @ X as a row scaling: same bits
+        self._eye = np.eye(n)
         self._const = 2.0 * (np.kron(np.eye(N), np.diag([g.r_airspeed, g.r_course]))
                              + np.kron(D.T @ D, np.diag([g.s_airspeed, g.s_course])))
         self._rows, self._cols = upper_pattern(n)
+        self._upper_flat = self._rows * n + self._cols  # H[rows, cols] as one take
         # rows: v_m (airspeed range, course deviation bound), then changes m = 1..N-1
         self.A = A = sp.csc_matrix(np.vstack([np.eye(n), np.kron(D, np.eye(2))]))
         self.m = A.shape[0]
@@ -142,16 +162,19 @@ class RollingOptimiser:
         self.Lm = _kron2(self.L, Mm)
         G = _kron2(self.T, Mm)
         if Kx is None:
-            self.A_cl = np.eye(self.n)
+            self.A_cl = self._eye
         else:
-            self.A_cl = np.linalg.inv(np.eye(self.n) - self.Lm @ Kx)
+            self.A_cl = _inverse(self._eye - self.Lm @ Kx)
         G_cl = self.A_cl @ G
-        WG = self.W @ G_cl
+        WG = self._w_col * G_cl
         H = 2.0 * G_cl.T @ WG + self._const
-        self.P_values = H[self._rows, self._cols]
+        self.P_values = H.take(self._upper_flat)
         self._qc = 2.0 * WG.T @ self.A_cl  # q = _qc @ (c + Lm k)
         self._q_free = self._qc @ self.free_basis  # q = _q_free z + _q_k w
         self._q_k = None if self.k_basis is None else self._qc @ (self.Lm @ self.k_basis)
+        # one weight (MFPC-L1): q's rows as plain floats, 7 products each (see linear_term)
+        self._q_rows = (np.column_stack([self._q_free, self._q_k]).tolist()
+                        if self._q_k is not None and self._q_k.shape[1] == 1 else None)
         self._p_dirty = True
 
     def push_model(self) -> None:
@@ -166,6 +189,12 @@ class RollingOptimiser:
         """q for the free-response features z (see free_basis) and the weights w of the
         correction's constant k = k_basis w: two small products per sample instead of
         building the stage errors (the basis's products are taken once per model)."""
+        rows = self._q_rows
+        if rows is not None and w is not None:
+            z0, z1, z2, z3, z4, z5 = z
+            w0 = w[0]
+            return np.array([a * z0 + b * z1 + c * z2 + d * z3 + e * z4 + f * z5 + g * w0
+                             for a, b, c, d, e, f, g in rows])
         q = self._q_free @ np.array(z)
         return q if w is None or self._q_k is None else q + self._q_k @ np.array(w)
 
@@ -199,7 +228,8 @@ class RollingOptimiser:
         self._p_dirty = False
         if x is None:
             return prev
-        return float(x[0]), float(x[1])
+        values = self.qp.last_values
+        return values[0], values[1]
 
 
 class MfpcController(SampledController):

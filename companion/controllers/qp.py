@@ -9,6 +9,10 @@ order) and A may change; their sparsity may not. Adaptive rho is time-based unle
 `solve()` of the public wrapper builds a results namespace from every info field on
 each call (tens of microseconds); when the compiled solver object is reachable we call
 it directly and read x, status and iterations from it, else we fall back to the API.
+Its info and solution objects are views of the solver's own structs (the same object
+on every access, updated by each solve), so they are fetched once, at setup; the
+vectors go in positionally (pybind11's keyword matching is a second code path per
+call). In flight every distinct call costs: the caches are cold after the 10 ms gap.
 """
 
 from __future__ import annotations
@@ -48,9 +52,13 @@ class FastQp:
         self._solver = getattr(self.prob, "_solver", None)
         self._fast = all(hasattr(self._solver, a) for a in
                          ("update_data_vec", "update_data_mat", "solve", "solution", "info"))
+        if self._fast:
+            self._info, self._solution = self._solver.info, self._solver.solution
         self.failures = 0
         self.iterations = 0
         self.last_x: np.ndarray | None = None
+        self.last_values: list[float] = []
+        """last_x as floats (the finiteness check makes the list anyway)."""
 
     def update_p(self, Px: np.ndarray) -> None:
         """New values of P now (OSQP refactors its KKT system here, not at the next
@@ -67,12 +75,12 @@ class FastQp:
         l and u must already lie within +-OSQP_INFTY (use it for "no bound").
         """
         if self._fast:
-            s = self._solver
-            s.update_data_vec(q=q, l=lo, u=hi)
+            s, info = self._solver, self._info
+            s.update_data_vec(q, lo, hi)
             if Px is not None or Ax is not None:
                 s.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
             s.solve()
-            status, x, self.iterations = s.info.status_val, s.solution.x, s.info.iter
+            status, x, self.iterations = info.status_val, self._solution.x, info.iter
         else:  # pragma: no cover - other osqp builds
             kwargs = {"q": q, "l": lo, "u": hi}
             if Px is not None:
@@ -83,8 +91,9 @@ class FastQp:
             res = self.prob.solve(raise_error=False)
             status, x, self.iterations = res.info.status_val, res.x, res.info.iter
         # sum of a list: a numpy reduction costs more than the ten additions
-        if int(status) not in SOLVED or x is None or not math.isfinite(sum(x.tolist())):
+        values = None if x is None else x.tolist()
+        if int(status) not in SOLVED or values is None or not math.isfinite(sum(values)):
             self.failures += 1
             return None
-        self.last_x = x
+        self.last_x, self.last_values = x, values
         return x
