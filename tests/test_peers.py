@@ -102,6 +102,13 @@ def test_cold_step_measurement_times_every_kind_of_gap():
 
     pairs = bench_cold.recorded("mfpc-l1", 26)
     assert len(pairs) == 26 and pairs[1][0].time_s > pairs[0][0].time_s
-    medians = bench_cold.one_round("mfpc-l1", pairs)
-    assert set(medians) == set(bench_cold.GAPS)
-    assert all(v > 0.0 for v in medians.values()), medians
+    rows = bench_cold.one_round("mfpc-l1", pairs)
+    assert set(rows) == set(bench_cold.GAPS)
+    for row in rows.values():
+        assert 0.0 < row["cpu"] <= row["cpu_p99"], rows
+        assert row["wall"] > 0.0, rows
+    # the first step models the start (updates == 0), the grid's next sample is 0.35 s
+    # on: in 25 steps of 10 ms the model is built on none of the others
+    assert not any("model" in row for row in rows.values()), rows
+    only = bench_cold.one_round("mfpc-l1", bench_cold.recorded("mfpc-l1", 80), ["none"])
+    assert set(only) == {"none"} and only["none"]["model"] > 0.0, only
