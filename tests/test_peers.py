@@ -112,3 +112,13 @@ def test_cold_step_measurement_times_every_kind_of_gap():
     assert not any("model" in row for row in rows.values()), rows
     only = bench_cold.one_round("mfpc-l1", bench_cold.recorded("mfpc-l1", 80), ["none"])
     assert set(only) == {"none"} and only["none"]["model"] > 0.0, only
+
+
+def test_session_step_measurement_flies_every_sample_through_the_session():
+    from tools import bench_session_step
+
+    for fly in (bench_session_step.one_round, bench_session_step.floor_round):
+        cpu = fly(60)
+        assert set(cpu) == set(bench_session_step.GAPS_S)
+        assert [len(v) for v in cpu.values()] == [20, 20]  # 60 samples, 20 warm up
+        assert all(us > 0.0 for v in cpu.values() for us in v), cpu
