@@ -191,11 +191,10 @@ class RollingOptimiser:
         building the stage errors (the basis's products are taken once per model).
 
         With one weight (MFPC-L1) the ten rows of seven products are summed in plain
-        floats: after the 10 ms between two samples that costs a third of numpy's
-        three calls (7.7 against 22.6 us, tools.bench_cold's kind of gap); the sums
-        differ from BLAS's fused ones in the last bit (3.6e-15 in the commands over
-        12 s of the circle), and the published tables are unchanged
-        (`make check-readme`)."""
+        floats and handed to OSQP as one array: after the 10 ms between two samples
+        each numpy call runs with cold caches, and this is one call where numpy's
+        products took four. The sums differ from BLAS's fused ones in the last bit,
+        and the published tables are unchanged (`make check-readme`)."""
         rows = self._q_rows
         if rows is not None and w is not None:
             z0, z1, z2, z3, z4, z5 = z
