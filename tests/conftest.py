@@ -42,8 +42,9 @@ REALTIME_MODULES = frozenset({"test_bridge_timesync", "test_companion_serial",
                               "test_relay_fabric"})
 """Modules that measure the wall clock (TIMESYNC round trips and ages, UART pacing, the
 share of a real-time stream that reaches each Zenoh subscriber: 97.9 % was measured with
-three other modules beside it, against the >= 99 % asserted): marked `realtime`, as is
-the real-time latency flight of test_companion_e2e. `make test`
+three other modules beside it, against the >= 99 % asserted): marked `realtime`, as are
+a few tests in other modules (`@pytest.mark.realtime`: the real-time latency flight of
+test_companion_e2e, the TCP-stall flight, the offboard setpoint-loss test). `make test`
 runs them after the rest, with nothing of its own beside them: a CPU-bound neighbour,
 even at nice 19, doubles a flight's median latency on this 2-core machine
 (tests/run_split.py)."""
