@@ -122,3 +122,27 @@ def test_session_step_measurement_flies_every_sample_through_the_session():
         assert set(cpu) == set(bench_session_step.GAPS_S)
         assert [len(v) for v in cpu.values()] == [20, 20]  # 60 samples, 20 warm up
         assert all(us > 0.0 for v in cpu.values() for us in v), cpu
+
+
+def test_law_ab_steps_a_private_copy_of_another_checkouts_law(tmp_path):
+    from pathlib import Path
+
+    from companion.controllers.gains import load_gains
+    from companion.controllers.mfpc_l1 import MfpcL1Controller
+    from tools import bench_cold, bench_law_ab
+
+    root = Path(__file__).resolve().parents[1]
+    other = bench_law_ab.load_other(root)  # this tree's own files, loaded privately
+    assert other is not MfpcL1Controller and other.__module__.startswith(bench_law_ab.PRIVATE)
+    pairs = bench_cold.recorded("mfpc-l1", 80)
+    gains = load_gains(controller="mfpc-l1")
+    a, b = MfpcL1Controller(gains), other(gains)
+    a.reset(*pairs[0])
+    b.reset(*pairs[0])
+    for state, ref in pairs[1:]:  # the same code: the same commands, bit for bit
+        assert a.step(state, ref) == b.step(state, ref)
+    rows = bench_law_ab.one_round({"this": MfpcL1Controller, "other": other}, pairs, 0.0)
+    assert set(rows) == {"this", "other"}
+    assert all(0.0 < r["median"] <= r["p99"] and r["model"] > 0.0 for r in rows.values())
+    with pytest.raises(SystemExit, match="no companion/controllers"):
+        bench_law_ab.load_other(tmp_path)
