@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import asyncio
 import base64
+import contextlib
 import json
 import os
 import shutil
+import signal
 import subprocess
 import tempfile
 import time
@@ -51,7 +53,8 @@ class Browser:
         self._profile = tempfile.TemporaryDirectory(prefix="fw-chromium-")
         self.proc = subprocess.Popen(
             [path, *CHROMIUM_FLAGS, f"--user-data-dir={self._profile.name}", "about:blank"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            start_new_session=True)  # its helpers (renderer, GPU, crash handler) with it
         port_file = Path(self._profile.name) / "DevToolsActivePort"
         deadline = time.monotonic() + 30.0
         while not (port_file.exists() and port_file.read_text().count("\n") >= 1):
@@ -128,4 +131,16 @@ class Browser:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(5)
+        self._end_helpers()
         self._profile.cleanup()
+
+    def _end_helpers(self, timeout_s: float = 10.0) -> None:
+        """Kill what is left of Chromium's process group and wait until it is gone: a
+        helper still writing into the profile made its removal fail ("Directory not
+        empty") once, on a slow hour of this host."""
+        deadline = time.monotonic() + timeout_s
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            while time.monotonic() < deadline:
+                os.killpg(self.proc.pid, 0)  # ProcessLookupError once none is left
+                time.sleep(0.05)
