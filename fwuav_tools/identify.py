@@ -83,6 +83,10 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--rate", type=positive_float, default=100.0, metavar="HZ",
                    help="stream and setpoint rate (default 100)")
     f.add_argument("--timeout", type=positive_float, default=10.0, metavar="S")
+    f.add_argument("--lockstep", action="store_true",
+                   help="answer every position sample with a HEARTBEAT once acted on, for "
+                        "an emulator in lockstep (fw-sim --lockstep), as fw-companion "
+                        "--lockstep")
     f.add_argument("--attitude-gains", metavar="FILE",
                    help="keys over companion/config/attitude_loop.toml (the hold)")
     f.add_argument("--sysid", type=system_id_arg, default=None, metavar="N",

@@ -80,7 +80,8 @@ def session_config(args: argparse.Namespace, plan: ExcitationPlan) -> SessionCon
                          handback_mode=args.handback_mode, limits=limits,
                          timeout_s=args.timeout, dry_run=args.dry_run, fence=fence,
                          telemetry_rate_hz=args.rate, strict_rate=True,
-                         extra_streams=NEEDED_STREAMS)
+                         extra_streams=NEEDED_STREAMS,
+                         lockstep=getattr(args, "lockstep", False))
 
 
 def fly_excitation(args: argparse.Namespace, plan: ExcitationPlan) -> int:

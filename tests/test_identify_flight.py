@@ -15,7 +15,7 @@ import pytest
 from fwuav_tools.identify_study import TRUE_FACTORS, fly_true, true_airframe, write_airframe
 from sim_vehicle.params import load_params
 from tests.bridge_support import free_port
-from tests.companion_support import start_fw_sim, stop_gently
+from tests.companion_support import LOCKSTEP, start_fw_sim, stop_gently
 
 SPEEDUP = 10.0
 
@@ -38,11 +38,14 @@ def test_the_round_trip_identifies_retunes_and_flies_the_true_airframe(tmp_path)
     true_toml = tmp_path / "true.toml"
     write_airframe(true_toml, truth, "test airframe")
     port = free_port()
-    sim = start_fw_sim(port, SPEEDUP, "--params", str(true_toml))
+    # in lockstep: at speed-up 10 a slow hour of this host starved the flight past PX4's
+    # 1 s offboard-loss timer (0.1 s of wall time) once, beside three other modules
+    sim = start_fw_sim(port, LOCKSTEP, "--params", str(true_toml))
     tlog, fit_toml, report = tmp_path / "f.tlog", tmp_path / "fit.toml", tmp_path / "fit.json"
     try:
         r = _identify("--connect", f"udpin:127.0.0.1:{port}", "--tlog", str(tlog), "--mass",
-                      repr(truth.mass_kg), "--out", str(fit_toml), "--json", str(report))
+                      repr(truth.mass_kg), "--out", str(fit_toml), "--json", str(report),
+                      "--lockstep")
     finally:
         sim_out = "".join(stop_gently(sim))
     assert r.returncode == 0, (r.stderr, r.stdout)
