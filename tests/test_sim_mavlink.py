@@ -290,9 +290,6 @@ def _bad_setpoints(good: GuidanceCommand) -> list[tuple[str, object]]:
             ("frame", frame), ("target", other), ("non_finite", att)]
 
 
-@pytest.mark.realtime  # the test process paces the setpoint stream against a 1 s loss
-# timer at speed-up 5 (0.2 s of wall time): beside three modules on a slow hour of this
-# host it was starved past it once (the vehicle left OFFBOARD mid-stream)
 def test_offboard_entry_bad_setpoints_and_setpoint_loss(procs):
     """With the emulator's extension, where 3555 steers (a PX4 fixed-wing's does not)."""
     sim, comp = start(procs, "--speedup", "5", "--guidance-extension", companion=True)
