@@ -30,11 +30,13 @@ from pathlib import Path
 
 BASE = ["-m", "pytest", "-q", "-p", "no:cacheprovider", "--durations=15"]
 EXCLUDED = "not e2e and not soak"
-MAIN_WORKERS = 3
+MAIN_WORKERS = 2
 """Modules the main session runs at once (pytest-xdist, a module per worker): its tests
 mostly wait on subprocesses paced by the wall clock or in lockstep, and use under half a
-core on average (load average 0.5 over a whole run on two cores), so three side by side
-take the wall time down by about as much without starving each other."""
+core on average on a normal hour. Three side by side passed on normal hours, but on a
+slow hour of this host (the same work taking 1.7x the CPU time) a real-time flight
+beside two lockstep flights lost its setpoint stream or its tracking margin in four
+runs of six; two at a time leave each one CPU-bound neighbour at most."""
 REALTIME_WORKERS = 2
 """Real-time modules at once: alone they take 162 s of wall time and 48 s of CPU; two at a
 time 95 s, every margin kept (three at a time failed two pty tests: UART_MODULES)."""
