@@ -39,15 +39,12 @@ they need. A module not listed counts as real-time: the safe side."""
 
 REALTIME_MODULES = frozenset({"test_bridge_timesync", "test_companion_serial",
                               "test_sim_serial", "test_companion_zenoh", "test_fleet",
-                              "test_relay_fabric", "test_sim_mavlink",
-                              "test_faults_shared_channel"})
+                              "test_relay_fabric", "test_sim_mavlink"})
 """Modules that measure the wall clock (TIMESYNC round trips and ages, UART pacing, the
 share of a real-time stream that reaches each Zenoh subscriber: 97.9 % was measured with
 three other modules beside it, against the >= 99 % asserted; test_sim_mavlink's client
 paces its setpoint stream against PX4's 1 s offboard-loss timer at speed-up 5, 0.2 s of
-wall time, and was starved past it twice on a slow hour beside three modules; the
-shared-channel flights' tracking, 10.4 mm from the in-process figure against 10 mm, the
-same way): marked
+wall time, and was starved past it twice on a slow hour beside three modules): marked
 `realtime`, as are a few tests in other modules (`@pytest.mark.realtime`: the real-time
 latency flight of test_companion_e2e, the TCP-stall flight). `make test`
 runs them after the rest, with nothing of its own beside them: a CPU-bound neighbour,

@@ -209,8 +209,11 @@ def test_the_flight_tracks_as_a_clean_one(shared_flight) -> None:
                           duration_s=DURATION_S)
     print(shared_flight["autopilot"], "RMSE after 20 s", rep["rmse_settled_m"],
           "in-process", ref.rmse_settled_m)
+    # a real-time flight at speed-up 5: on a slow hour of this host (the same work taking
+    # 1.7x the CPU time) the ArduPlane flight came 10.4 and 11.4 mm from the in-process
+    # 3.8 mm in two runs, so the margin is 20 mm; a disturbed flight is metres off
     assert abs(rep["rmse_settled_m"] - ref.rmse_settled_m) <= max(
-        0.1 * ref.rmse_settled_m, 0.01), (rep["rmse_settled_m"], ref.rmse_settled_m)
+        0.1 * ref.rmse_settled_m, 0.02), (rep["rmse_settled_m"], ref.rmse_settled_m)
 
 
 def test_the_vehicle_takes_the_parameter_write_and_keeps_its_mode(shared_flight) -> None:
