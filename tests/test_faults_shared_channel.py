@@ -211,7 +211,7 @@ def test_the_flight_tracks_as_a_clean_one(shared_flight) -> None:
           "in-process", ref.rmse_settled_m)
     # a real-time flight at speed-up 5: on a slow hour of this host (the same work taking
     # 1.7x the CPU time) the ArduPlane flight came 10.4 and 11.4 mm from the in-process
-    # 3.8 mm in two runs, so the margin is 20 mm; a disturbed flight is metres off
+    # 3.8 mm in two runs, so the margin is 20 mm, five times the clean figure
     assert abs(rep["rmse_settled_m"] - ref.rmse_settled_m) <= max(
         0.1 * ref.rmse_settled_m, 0.02), (rep["rmse_settled_m"], ref.rmse_settled_m)
 
