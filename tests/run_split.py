@@ -9,9 +9,8 @@
    latency flight), with none of the others: their subject is the wall clock, and a
    CPU-bound neighbour slows a flight's steps whatever its priority (measured: two
    nice-19 or SCHED_IDLE busy loops double the median latency of a speed-up-5 flight and
-   triple its p99). They use a third of a core between them, so they run
-   REALTIME_WORKERS at a time, the pty and TIMESYNC modules one after the other on one
-   worker (tests/conftest.py UART_MODULES).
+   triple its p99). They run REALTIME_WORKERS at a time, the pty and TIMESYNC modules
+   one after the other on one worker (tests/conftest.py UART_MODULES).
 
 The cpu session's output is kept in a file and printed when it ends; each session's
 wall time is printed, then the count over all three (from their JUnit files), and the
@@ -37,9 +36,11 @@ core on average on a normal hour. Three side by side passed on normal hours, but
 slow hour of this host (the same work taking 1.7x the CPU time) a real-time flight
 beside two lockstep flights lost its setpoint stream or its tracking margin in four
 runs of six; two at a time leave each one CPU-bound neighbour at most."""
-REALTIME_WORKERS = 2
-"""Real-time modules at once: alone they take 162 s of wall time and 48 s of CPU; two at a
-time 95 s, every margin kept (three at a time failed two pty tests: UART_MODULES)."""
+REALTIME_WORKERS = 1
+"""Real-time modules at once. Alone they take 162 s of wall time and 48 s of CPU; two at a
+time 95 s, every margin kept on a normal hour of this host (five runs), but on a slow
+hour a sample's age grew 51.3 ms for a 50 ms delay (bound 1 ms) and a TCP-stall gap
+reached 143 ms (bound 100); three at a time failed two pty tests (UART_MODULES)."""
 
 
 def _session(name: str, marks: str, scratch: Path, extra: list[str]) -> list[str]:
