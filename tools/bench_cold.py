@@ -27,6 +27,7 @@ import numpy as np
 from companion.controllers.base import make_controller
 from companion.flight_loop import FlightLoop
 from companion.trajectories import ReferencePoint, load_trajectory
+from fwuav_tools.bench_controllers import _p99
 from mavlink_bridge.core.vocabulary import VehicleState
 from sim_vehicle.vehicle import SimVehicle
 
@@ -65,11 +66,6 @@ def recorded(controller: str, steps: int) -> list[tuple[VehicleState, ReferenceP
         pairs.append((state, loop.trajectory.reference(state.time_s, ())))
         state = sim.step(loop.on_state(state))
     return pairs
-
-
-def _p99(values: list[float]) -> float:
-    ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))]
 
 
 def one_round(controller: str, pairs: list[tuple[VehicleState, ReferencePoint]],
